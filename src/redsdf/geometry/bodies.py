@@ -120,7 +120,7 @@ def example_robot_data_root() -> Path:
     return Path(dist.locate_file("cmeel.prefix/share/example-robot-data"))
 
 
-def _resolve_package_uri(fname: str, urdf_dir: Path) -> str:
+def resolve_package_uri(fname: str, urdf_dir: Path) -> str:
     """Map ``package://example-robot-data/...`` and relative file names of a URDF to paths on disk."""
     prefix = "package://example-robot-data/"
     if fname.startswith(prefix):
@@ -142,7 +142,7 @@ def urdf_visual_parts(urdf_path: str | os.PathLike, joint_values: dict[str, floa
         raise MeshError(f"URDF file not found: {urdf_path}")
     try:
         robot = yourdfpy.URDF.load(str(urdf_path), load_collision_meshes=False,
-                                   filename_handler=lambda fname: _resolve_package_uri(fname, urdf_path.parent))
+                                   filename_handler=lambda fname: resolve_package_uri(fname, urdf_path.parent))
     except Exception as exc:
         raise MeshError(f"cannot parse URDF {urdf_path}: {exc}") from None
     if joint_values:

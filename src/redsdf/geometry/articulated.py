@@ -1,0 +1,320 @@
+"""Articulated bodies: link meshes moved by a kinematic chain, their exact distance, self-collision, and
+configuration sampling."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from functools import cached_property
+
+import numpy as np
+import torch
+import trimesh
+
+from redsdf.errors import InputError
+from redsdf.geometry.bodies import Body
+from redsdf.geometry.exact import ExactDistance
+from redsdf.geometry.kinematics import MOVABLE, Chain
+from redsdf.geometry.urdf import BodySpec, match_names, parse_urdf, resolve_urdf, spec_for
+from redsdf.validation import check_points
+
+# Self-collision: a link counts as penetrating another when some of its surface points lie deeper than this
+# inside it. Meshes of neighbouring links often overlap by a fraction of a millimetre at their joints.
+COLLISION_DEPTH = 0.002  # metres
+_COLLISION_POINTS_PER_M2 = 4000  # surface points per square metre of each link tested against the others
+
+
+class ArticulatedBody:
+    """A robot or a human as link meshes on a kinematic chain; q holds the values of ``joint_names``.
+
+    Built from a BodySpec: the URDF's links minus the excluded subtrees, with the subtrees in
+    ``hull_below`` replaced by one convex hull fixed to their root link.
+    """
+
+    def __init__(self, spec: BodySpec):
+        self.spec = spec
+        parsed = parse_urdf(resolve_urdf(spec.urdf))
+        full = Chain(parsed.joints, ())
+        removed = set()
+        for link in match_names(spec.exclude, full.link_names, "link"):
+            removed.update(full.subtree(link))
+        geometry = {k: list(v) for k, v in parsed.geometry.items()}
+        default_poses = full.forward(torch.zeros(1, 0, dtype=torch.float64))[0].numpy()
+        self.hulls: dict[str, int] = {}  # hull link: number of links folded into its hull
+        for link in match_names(spec.hull_below, full.link_names, "link"):
+            if link in removed:
+                continue
+            below = [b for b in full.subtree(link)[1:] if b in geometry]
+            removed.update(full.subtree(link)[1:])
+            if below:
+                geometry.setdefault(link, []).append(_hull(link, below, geometry, full, default_poses))
+                self.hulls[link] = len(below)
+        self.link_names = tuple(n for n in full.link_names if n in geometry and n not in removed)
+        if not self.link_names:
+            raise InputError(f"no link with geometry is left of {spec.urdf} after excluding {', '.join(spec.exclude)}")
+        self.chain = Chain(_joints_above(parsed.joints, full, self.link_names), self._configuration(spec, full))
+        self.links = tuple(Body(name, tuple(geometry[name])) for name in self.link_names)
+        self._chain_index = np.array([self.chain.link_index[n] for n in self.link_names])
+        self.name = spec.name or resolve_urdf(spec.urdf).stem
+        self.base = np.eye(4)
+        if spec.up == "y":
+            self.base = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+
+    def _configuration(self, spec: BodySpec, full: Chain) -> tuple[str, ...]:
+        movable = [j.name for j in full.joints.values() if j.type in MOVABLE and j.mimic is None]
+        if spec.joints is not None:
+            return tuple(match_names(spec.joints, movable, "joint"))
+        # Every joint that moves at least one kept link.
+        kept = set(self.link_names)
+        return tuple(n for n in movable if kept & set(full.subtree(full.joints[n].child)))
+
+    # --- the configuration space -------------------------------------------------------------------------------
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.chain.joint_names
+
+    @property
+    def dof(self) -> int:
+        return self.chain.dof
+
+    @property
+    def limits(self) -> np.ndarray:
+        """(dof, 2) lower and upper joint limits, radians (metres for prismatic joints)."""
+        return np.stack([self.chain.lower, self.chain.upper], axis=1)
+
+    @property
+    def joint_units(self) -> list[str]:
+        return [self.chain.joints[n].unit for n in self.joint_names]
+
+    @property
+    def default_q(self) -> np.ndarray:
+        """(dof,) zero clipped into the limits: the reference pose."""
+        return np.clip(0.0, self.chain.lower, self.chain.upper)
+
+    def check_q(self, q) -> np.ndarray:
+        """q as (B, dof) float64; InputError naming the joint for a value outside its limits."""
+        return self.chain.check(q)
+
+    # --- geometry ------------------------------------------------------------------------------------------------
+
+    def link_poses(self, q) -> np.ndarray:
+        """(B, L, 4, 4) float64 poses of the links with geometry (``link_names``) for q (B, dof) or (dof,)."""
+        q = self.check_q(q)
+        poses = self.chain.forward(torch.from_numpy(q))[:, self._chain_index].numpy()
+        return self.base @ poses
+
+    def posed(self, q) -> Body:
+        """The body in configuration q (dof,) as a static Body, every link a part in the base frame."""
+        poses = self.link_poses(q)[0]
+        parts = tuple(part.copy().apply_transform(pose) for link, pose in zip(self.links, poses)
+                      for part in link.parts)
+        return Body(name=self.name, parts=parts)
+
+    @cached_property
+    def _reference_vertices(self) -> np.ndarray:
+        """(V, 3) vertices of every link (subsampled) posed in 64 seeded configurations: the reach of the body."""
+        rng = np.random.default_rng(0)
+        q = rng.uniform(self.chain.lower, self.chain.upper, size=(64, self.dof))
+        q[0] = self.default_q
+        local = [link.vertices[rng.choice(len(link.vertices), min(200, len(link.vertices)), replace=False)]
+                 for link in self.links]
+        poses = self.link_poses(q)
+        return np.concatenate([(poses[:, k, :3, :3] @ v.T).transpose(0, 2, 1).reshape(-1, 3)
+                               + np.repeat(poses[:, k, :3, 3], len(v), axis=0) for k, v in enumerate(local)])
+
+    @cached_property
+    def centre(self) -> np.ndarray:
+        """(3,) metres: centre of the box around the body over its configurations, the paper's x_c (III-A)."""
+        v = self._reference_vertices
+        return (v.min(axis=0) + v.max(axis=0)) / 2
+
+    @cached_property
+    def radius(self) -> float:
+        """Metres: radius around ``centre`` that holds the body in every configuration sampled."""
+        return float(np.linalg.norm(self._reference_vertices - self.centre, axis=1).max())
+
+    @property
+    def face_count(self) -> int:
+        return int(sum(link.face_count for link in self.links))
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """sha256 of the link geometry, the chain's joints and the spec: tells bodies apart in checkpoints."""
+        digest = hashlib.sha256(json.dumps(self.spec.to_dict(), sort_keys=True).encode())
+        for link in self.links:
+            digest.update(link.fingerprint.encode())
+        digest.update(np.round(self.limits, 6).tobytes())
+        return digest.hexdigest()[:16]
+
+    def describe(self) -> dict:
+        """JSON-able summary stored with datasets and checkpoints; ``spec`` rebuilds the body."""
+        return {"name": self.name, "kind": "urdf", "fingerprint": self.fingerprint, "centre": self.centre.tolist(),
+                "radius": self.radius, "parts": len(self.links), "faces": self.face_count,
+                "joint_names": list(self.joint_names), "joint_limits": self.limits.tolist(),
+                "joint_units": self.joint_units, "links": list(self.link_names), "spec": self.spec.to_dict(),
+                "hulls": self.hulls}
+
+    # --- self-collision ------------------------------------------------------------------------------------------
+
+    @cached_property
+    def _parent_link(self) -> list[int]:
+        """For each link, the index of its nearest ancestor with geometry (-1 for none)."""
+        index = {n: k for k, n in enumerate(self.link_names)}
+        parents = []
+        for name in self.link_names:
+            parent = self.chain.parent_of(name)
+            while parent is not None and parent not in index:
+                parent = self.chain.parent_of(parent)
+            parents.append(-1 if parent is None else index[parent])
+        return parents
+
+    @cached_property
+    def allowed_pairs(self) -> frozenset[tuple[int, int]]:
+        """Link pairs never checked for collision: adjacent links (one joint apart, or rigidly fixed together),
+        and pairs already touching in the reference pose, as MoveIt's default allowed-collision matrix does."""
+        adjacent = {tuple(sorted((k, p))) for k, p in enumerate(self._parent_link) if p >= 0}
+        touching = self._colliding_pairs(self.default_q, frozenset(adjacent), stop_at_first=False)
+        return frozenset(adjacent | set(touching))
+
+    @cached_property
+    def _collision_points(self) -> list[np.ndarray]:
+        """Per link, (P_k, 3) surface points in its frame (seeded), tested against the other links."""
+        points = []
+        for k, link in enumerate(self.links):
+            mesh = link.as_mesh()
+            count = int(np.clip(mesh.area * _COLLISION_POINTS_PER_M2, 32, 2000))
+            sample, _ = trimesh.sample.sample_surface(mesh, count, seed=k)
+            points.append(np.concatenate([sample, mesh.vertices[:: max(1, len(mesh.vertices) // 200)]]))
+        return points
+
+    def collisions(self, q) -> list[tuple[str, str]]:
+        """Pairs of links penetrating each other deeper than COLLISION_DEPTH in configuration q (dof,)."""
+        pairs = self._colliding_pairs(self.check_q(q)[0], self.allowed_pairs, stop_at_first=False)
+        return [(self.link_names[a], self.link_names[b]) for a, b in sorted(pairs)]
+
+    def in_collision(self, q) -> bool:
+        """Whether configuration q (dof,) has a self-collision (stops at the first one found)."""
+        return bool(self._colliding_pairs(self.check_q(q)[0], self.allowed_pairs, stop_at_first=True))
+
+    def _colliding_pairs(self, q: np.ndarray, allowed: frozenset, stop_at_first: bool) -> set[tuple[int, int]]:
+        exact = self.exact
+        poses = self.link_poses(q)[0]
+        centres, radii = exact.spheres(poses)
+        found: set[tuple[int, int]] = set()
+        for k, local in enumerate(self._collision_points):
+            gap = np.linalg.norm(centres - centres[k], axis=1) - radii - radii[k]
+            others = [j for j in np.flatnonzero(gap < 0) if j != k and tuple(sorted((k, j))) not in allowed]
+            if not others:
+                continue
+            x = local @ poses[k, :3, :3].T + poses[k, :3, 3]
+            distance, _, which = exact.query(x, poses, np.array(others))
+            hits = np.unique(which[distance < -COLLISION_DEPTH])
+            found.update(tuple(sorted((k, int(j)))) for j in hits)
+            if found and stop_at_first:
+                break
+        return found
+
+    @cached_property
+    def exact(self) -> "ArticulatedDistance":
+        return ArticulatedDistance(self)
+
+
+def _hull(link: str, below: list[str], geometry: dict, chain: Chain, poses: np.ndarray) -> trimesh.Trimesh:
+    """One convex hull of the geometry of ``below`` posed at the reference configuration, in ``link``'s frame."""
+    to_link = np.linalg.inv(poses[chain.link_index[link]])
+    vertices = [mesh.vertices @ (to_link @ poses[chain.link_index[b]])[:3, :3].T
+                + (to_link @ poses[chain.link_index[b]])[:3, 3] for b in below for mesh in geometry[b]]
+    return trimesh.convex.convex_hull(np.concatenate(vertices))
+
+
+def _joints_above(joints: list, full: Chain, links: tuple[str, ...]) -> list:
+    """The joints on the paths from the root to ``links``: the chain that moves the kept geometry only."""
+    needed = set()
+    for link in links:
+        while link is not None and link not in needed:
+            needed.add(link)
+            link = full.parent_of(link)
+    return [j for j in joints if j.child in needed]
+
+
+class ArticulatedDistance:
+    """Exact signed distance to an articulated body in configuration q: the minimum over its links of the
+    distance to each link's meshes, computed in the link's frame so that nothing is rebuilt per configuration."""
+
+    def __init__(self, body: ArticulatedBody):
+        self.body = body
+        self._links = [ExactDistance(link) for link in body.links]
+        self._centres = np.array([link.centre for link in body.links])  # (L, 3) link frame
+        self._radii = np.array([link.radius for link in body.links])
+
+    def spheres(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounding spheres of the links posed by ``poses`` (L, 4, 4): centres (L, 3) and radii (L,), metres."""
+        centres = np.einsum("lij,lj->li", poses[:, :3, :3], self._centres) + poses[:, :3, 3]
+        return centres, self._radii
+
+    def __call__(self, x: np.ndarray, q) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance and gradient of points x (N, 3) metres to the body in configuration q (dof,).
+
+        Returns distance (N,) metres, positive outside, and unit gradients (N, 3).
+        """
+        x = check_points(x).astype(np.float64)
+        poses = self.body.link_poses(q)[0]
+        distance, gradient, _ = self.query(x, poses, np.arange(len(self._links)))
+        return distance, gradient
+
+    def query(self, x: np.ndarray, poses: np.ndarray, links: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distance (N,), gradient (N, 3) and the attaining link (N,) over the links ``links`` posed by ``poses``.
+
+        A link is queried only for the points where its bounding sphere could hold the minimum: the distance
+        to a link lies within |x - c| -+ r of its sphere, also inside it.
+        """
+        centres, radii = self.spheres(poses)
+        gap = np.linalg.norm(x[:, None, :] - centres[None, links], axis=2)  # (N, K)
+        lower, upper = gap - radii[links], gap + radii[links]
+        bound = upper.min(axis=1)
+        distance = np.full(len(x), np.inf)
+        gradient = np.zeros((len(x), 3))
+        which = np.full(len(x), -1)
+        for column in np.argsort(lower.min(axis=0)):
+            candidates = np.flatnonzero(lower[:, column] <= bound)
+            if len(candidates) == 0:
+                continue
+            link = links[column]
+            rotation, translation = poses[link, :3, :3], poses[link, :3, 3]
+            d, g = self._links[link]((x[candidates] - translation) @ rotation)
+            better = d < distance[candidates]
+            rows = candidates[better]
+            distance[rows], gradient[rows], which[rows] = d[better], g[better] @ rotation.T, link
+        return distance, gradient, which
+
+
+def load_articulated(name_or_path: str, **overrides) -> ArticulatedBody:
+    """An articulated body from a preset name (tiago, tiago-self, human), a robot name of example-robot-data
+    or a URDF path; ``overrides`` set BodySpec fields (exclude, joints, hull_below, up, name)."""
+    return ArticulatedBody(spec_for(name_or_path, **overrides))
+
+
+def sample_configurations(body: ArticulatedBody, count: int, seed: int = 0, reject_collisions: bool = True,
+                          max_attempts: int | None = None) -> tuple[np.ndarray, dict]:
+    """Configurations drawn uniformly within the joint limits, without self-collision when asked; seeded.
+
+    Returns (count, dof) float64 configurations and a record {attempts, accepted, rejected}.
+    Raises InputError when fewer than one in max_attempts / count attempts is free of collision.
+    """
+    if count < 1:
+        raise InputError(f"need at least one configuration, got {count}")
+    max_attempts = max_attempts or 50 * count
+    rng = np.random.default_rng(seed)
+    accepted, attempts = [], 0
+    while len(accepted) < count:
+        if attempts >= max_attempts:
+            raise InputError(f"only {len(accepted)} of {attempts} sampled configurations of '{body.name}' are free "
+                             f"of self-collision; narrow the joints or turn rejection off")
+        q = rng.uniform(body.chain.lower, body.chain.upper)
+        attempts += 1
+        if not reject_collisions or not body.in_collision(q):
+            accepted.append(q)
+    return np.array(accepted).reshape(count, body.dof), {"attempts": attempts, "accepted": count,
+                                                          "rejected": attempts - count}
