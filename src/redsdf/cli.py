@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -72,18 +73,71 @@ def cmd_data_mesh(args) -> None:
     print(f"wrote {len(dataset)} rows for '{body.name}' to {args.out}")
 
 
+def _add_urdf_options(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("articulated body (link and joint names take shell patterns)")
+    g.add_argument("--exclude", nargs="+", metavar="LINK", help="links removed with everything below them")
+    g.add_argument("--joints", nargs="+", metavar="JOINT", help="the joints of q (default: the preset's, or every "
+                   "movable joint that moves geometry); the others stay at zero")
+    g.add_argument("--hull-below", nargs="+", metavar="LINK", help="links whose subtree becomes one convex hull")
+    g.add_argument("--up", choices=("y", "z"), help="y for models built y-up (turned to z-up)")
+    g = parser.add_argument_group("generation at scale")
+    g.add_argument("--configs", type=int, help="configurations")
+    g.add_argument("--configs-per-shard", type=int, help="configurations per shard (the unit of resumption)")
+    g.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    g.add_argument("--ray", metavar="ADDRESS", help="make the shards on this Ray cluster ('local': start one here)")
+    g.add_argument("--allow-collisions", action="store_true", help="keep self-colliding configurations")
+
+
+def _articulated_body(args, urdf: str):
+    from redsdf.geometry.articulated import load_articulated
+
+    overrides = {"exclude": tuple(args.exclude or ()), "joints": tuple(args.joints) if args.joints else None,
+                 "hull_below": tuple(args.hull_below or ()), "up": args.up}
+    return load_articulated(urdf, **overrides)
+
+
+def _articulated_data_config(args, base):
+    fields = {"configs": args.configs, "route": args.route, "surface_points": args.points, "views": args.views,
+              "levels": tuple(args.levels) if args.levels else None, "downsample": args.downsample,
+              "far_fraction": args.far_fraction, "seed": args.data_seed, "configs_per_shard": args.configs_per_shard}
+    config = replace(base, **{k: v for k, v in fields.items() if v is not None})
+    return replace(config, reject_collisions=not args.allow_collisions) if args.allow_collisions else config
+
+
+def cmd_data_urdf(args, human: bool = False) -> None:
+    from redsdf.generate import ArticulatedDataConfig, build_articulated, human_data_config
+
+    body = _articulated_body(args, "human" if human else args.urdf)
+    base = human_data_config() if human else ArticulatedDataConfig()
+    dataset = build_articulated(body, args.out, _articulated_data_config(args, base), workers=args.workers,
+                                ray_address=args.ray)
+    print(f"wrote {len(dataset)} rows of {len(dataset.configs)} configurations of '{body.name}' "
+          f"({body.dof} joints) to {args.out}")
+
+
+def cmd_data_human(args) -> None:
+    cmd_data_urdf(args, human=True)
+
+
 def cmd_train(args) -> None:
     from redsdf.train import TrainConfig, train
 
     model = train(args.data, args.out, _train_config(args, TrainConfig()))
     record = model.metadata["training"]
-    print(f"best epoch {record['best_epoch']}, validation loss {record['best_val_loss']:.3e}; model in {args.out}")
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, one process reports
+        print(f"best epoch {record['best_epoch']}, validation loss {record['best_val_loss']:.3e}; model in {args.out}")
 
 
 def _body_for(model, mesh: str | None):
     from redsdf.geometry.bodies import load_body
 
-    source = mesh or model.metadata.get("body", {}).get("source")
+    recorded = model.metadata.get("body", {})
+    if mesh is None and recorded.get("kind") == "urdf":
+        from redsdf.geometry.articulated import ArticulatedBody
+        from redsdf.geometry.urdf import BodySpec
+
+        return ArticulatedBody(BodySpec.from_dict(recorded["spec"]))
+    source = mesh or recorded.get("source")
     if not source:
         raise RedsdfError("the checkpoint does not record its mesh; pass --mesh MESH")
     return load_body(source)
@@ -91,7 +145,7 @@ def _body_for(model, mesh: str | None):
 
 def cmd_eval(args) -> None:
     import redsdf
-    from redsdf.evaluate import EvalConfig, evaluate, format_report, write_report
+    from redsdf.evaluate import EvalConfig, evaluate, evaluate_configurations, format_report, write_report
     from redsdf.fit import check_body
 
     model = redsdf.load(args.model)
@@ -102,7 +156,10 @@ def cmd_eval(args) -> None:
         config = replace(config, near_points=args.points, mid_points=args.points // 2, far_points=args.points // 2)
     if args.no_chamfer:
         config = replace(config, chamfer_resolution=0)
-    report = evaluate(model, body, config=config)
+    if body.dof:
+        report = evaluate_configurations(model, body, _held_out(args, model, body), config, progress=True)
+    else:
+        report = evaluate(model, body, config=config)
     write_report(report, args.json, args.markdown)
     if args.record:
         from redsdf.fit import record_evaluation
@@ -111,14 +168,35 @@ def cmd_eval(args) -> None:
     print(format_report(report), end="")
 
 
+def _held_out(args, model, body):
+    """Configurations training never saw: the test split of the training data, or fresh ones."""
+    import numpy as np
+
+    from redsdf.geometry.articulated import sample_configurations
+
+    if args.test_split:
+        from redsdf.dataset import Dataset
+        from redsdf.train import TrainConfig
+
+        record = model.metadata.get("training", {})
+        dataset = Dataset(record["data_path"])
+        split = dataset.split(tuple(record["config"]["split"]), seed=record["config"]["seed"])
+        return dataset.configs[np.unique(dataset.column("config")[split.test])]
+    return sample_configurations(body, args.configs, seed=[args.seed, 1_000_003])[0]
+
+
 def cmd_plot(args) -> None:
     import redsdf
     from redsdf.pictures import write_pictures
 
     model = redsdf.load(args.model)
     body = _body_for(model, args.mesh)
-    for path in write_pictures(model, body, args.out, resolution=args.resolution, mesh_resolution=args.mesh_resolution,
-                               level=args.level):
+    q = None
+    if body.dof:
+        q = body.check_q(args.q if args.q else body.default_q)[0]
+        body = body.posed(q)
+    for path in write_pictures(model, body, args.out, q=q, resolution=args.resolution,
+                               mesh_resolution=args.mesh_resolution, level=args.level):
         print(path)
 
 
@@ -126,11 +204,34 @@ def cmd_fit(args) -> None:
     from redsdf.evaluate import format_report
     from redsdf.fit import budget, fit
 
+    if args.mesh == "urdf":
+        if not args.urdf:
+            raise RedsdfError("fit urdf needs a URDF file or robot name: redsdf fit urdf URDF_OR_NAME --out MODEL")
+        return cmd_fit_urdf(args)
+    if args.urdf:
+        raise RedsdfError(f"unexpected argument '{args.urdf}' after the mesh; did you mean: redsdf fit urdf {args.urdf}?")
     config = budget(args.budget)
     config = replace(config, data=_data_config(args, config.data), train=_train_config(args, config.train))
     if args.train_minutes is not None:
         config = replace(config, train_minutes=args.train_minutes)
     report = fit(args.mesh, args.out, config)
+    print(format_report(report), end="")
+    print(f"model, report and pictures in {args.out}")
+
+
+def cmd_fit_urdf(args) -> None:
+    from redsdf.evaluate import format_report
+    from redsdf.fit import articulated_budget, fit_articulated
+
+    body = _articulated_body(args, args.urdf)
+    config = articulated_budget(args.budget)
+    config = replace(config, data=_articulated_data_config(args, config.data),
+                     train=_train_config(args, config.train), workers=args.workers)
+    if args.train_minutes is not None:
+        config = replace(config, train_minutes=args.train_minutes)
+    if args.eval_configs is not None:
+        config = replace(config, eval_configs=args.eval_configs)
+    report = fit_articulated(body, args.out, config, ray_address=args.ray)
     print(format_report(report), end="")
     print(f"model, report and pictures in {args.out}")
 
@@ -177,6 +278,18 @@ def build_parser() -> argparse.ArgumentParser:
     mesh.add_argument("--out", required=True, help="dataset folder")
     _add_data_options(mesh)
     mesh.set_defaults(run=cmd_data_mesh)
+    urdf = data.add_parser("urdf", help="per-configuration data of a robot: a URDF, a preset (tiago, tiago-self, "
+                           "human) or an example-robot-data name (ur5, panda...)")
+    urdf.add_argument("urdf", metavar="URDF_OR_NAME")
+    urdf.add_argument("--out", required=True, help="dataset folder (an interrupted run there resumes)")
+    _add_urdf_options(urdf)
+    _add_data_options(urdf)
+    urdf.set_defaults(run=cmd_data_urdf)
+    human = data.add_parser("human", help="per-pose data of example-robot-data's human (36 joints, y-up turned z-up)")
+    human.add_argument("--out", required=True, help="dataset folder (an interrupted run there resumes)")
+    _add_urdf_options(human)
+    _add_data_options(human)
+    human.set_defaults(run=cmd_data_human)
 
     tr = commands.add_parser("train", help="train a ReDSDF on a dataset")
     tr.add_argument("data")
@@ -193,6 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-chamfer", action="store_true", help="skip the Chamfer distance (marching cubes)")
     ev.add_argument("--seed", type=int, default=1)
     ev.add_argument("--force", action="store_true", help="evaluate even if the mesh is not the one trained on")
+    ev.add_argument("--configs", type=int, default=200, help="articulated bodies: fresh held-out configurations")
+    ev.add_argument("--test-split", action="store_true", help="articulated bodies: the test configurations of the "
+                    "training data instead")
     ev.add_argument("--record", action="store_true", help="also keep the report in the model folder (eval.json, "
                     "eval.md) and its summary in model.json")
     ev.set_defaults(run=cmd_eval)
@@ -205,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--mesh-resolution", type=int, default=128, help="marching-cubes grid per side")
     pl.add_argument("--level", type=float, default=0.2, help="distance of the level-set point cloud, metres "
                     "(paper Fig. 1: 0.2)")
+    pl.add_argument("--q", type=float, nargs="+", help="configuration of an articulated body (default: zero)")
     pl.set_defaults(run=cmd_plot)
 
     from redsdf.compare import VARIANTS
@@ -232,12 +349,17 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--json", help="also write the numbers here")
     bn.set_defaults(run=cmd_bench)
 
-    ft = commands.add_parser("fit", help="data, training, evaluation and pictures in one go")
-    ft.add_argument("mesh", help="mesh file or demo name (table, human)")
+    ft = commands.add_parser("fit", help="data, training, evaluation and pictures in one go",
+                             usage="redsdf fit MESH --out MODEL [options] | redsdf fit urdf URDF_OR_NAME --out MODEL "
+                                   "[options]")
+    ft.add_argument("mesh", help="mesh file or demo name (table, human), or 'urdf' followed by a URDF or robot name")
+    ft.add_argument("urdf", nargs="?", help=argparse.SUPPRESS)
     ft.add_argument("--out", required=True, help="model folder")
     ft.add_argument("--budget", default="default", choices=("tiny", "minute", "default", "hour"),
                     help="training time: tiny: seconds (tests); minute: a rough model; default: 30 min; hour: a good model")
     ft.add_argument("--train-minutes", type=float, help="override the budget's training time")
+    ft.add_argument("--eval-configs", type=int, help="articulated bodies: held-out configurations evaluated")
+    _add_urdf_options(ft)
     _add_data_options(ft)
     _add_train_options(ft)
     ft.set_defaults(run=cmd_fit)

@@ -54,11 +54,15 @@ class DatasetWriter:
     def __init__(self, path: str | os.PathLike, body: dict, joint_names: tuple[str, ...], info: dict):
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
+        body, info = json.loads(json.dumps(body)), json.loads(json.dumps(info))  # as meta.json will hold them
         meta_path = self.path / META
         existing = _read_meta(self.path) if meta_path.exists() else None
         if existing and (existing["body"] != body or existing["complete"]):
             raise DatasetError(f"{self.path} already holds a {'complete ' if existing['complete'] else ''}dataset "
                                f"for body '{existing['body'].get('name')}'; choose another --out or delete it")
+        if existing and existing["info"] != info:
+            raise DatasetError(f"{self.path} holds an unfinished dataset made with other settings; rerun with the "
+                               f"same settings to finish it, or choose another --out")
         self.meta = existing or {"format": FORMAT, "version": FORMAT_VERSION, "complete": False, "body": body,
                                  "joint_names": list(joint_names), "info": info, "shards": []}
         if not existing:
@@ -68,8 +72,8 @@ class DatasetWriter:
     def done_shards(self) -> set[int]:
         return {s["index"] for s in self.meta["shards"]}
 
-    def add_shard(self, index: int, rows: np.ndarray) -> None:
-        """Write shard ``index`` (an (N,) ROW array) atomically and record it."""
+    def add_shard(self, index: int, rows: np.ndarray, **record) -> None:
+        """Write shard ``index`` (an (N,) ROW array) atomically and record it, with ``record`` (JSON-able)."""
         if rows.dtype != ROW:
             raise TypeError(f"rows must have dtype ROW, got {rows.dtype}")
         name = f"shard-{index:05d}.npy"
@@ -78,7 +82,7 @@ class DatasetWriter:
                 np.save(f, rows)
         self.meta["shards"] = [s for s in self.meta["shards"] if s["index"] != index]
         self.meta["shards"].append({"index": index, "file": name, "rows": int(len(rows)),
-                                    "sha256": _sha256(self.path / name)})
+                                    "sha256": _sha256(self.path / name), **record})
         self.meta["shards"].sort(key=lambda s: s["index"])
         self._write_meta()
 

@@ -58,10 +58,7 @@ def query_points(body: Body, config: EvalConfig) -> np.ndarray:
         direction /= np.linalg.norm(direction, axis=1, keepdims=True)
         return points + direction * rng.uniform(0, spread, size=(len(points), 1))
 
-    radius = config.far_factor * body.radius
-    direction = rng.normal(size=(config.far_points, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    far = body.centre + direction * radius * rng.uniform(0, 1, size=(config.far_points, 1)) ** (1 / 3)
+    far = _ball(rng, body.centre, config.far_factor * body.radius, config.far_points)
     return np.concatenate([around_surface(config.near_points, config.near),
                            around_surface(config.mid_points, config.mid), far])
 
@@ -127,6 +124,54 @@ def evaluate(field: Field, body: Body, q=None, config: EvalConfig | None = None)
     return report
 
 
+def evaluate_configurations(field: Field, body, configs: np.ndarray, config: EvalConfig | None = None,
+                            progress: bool = False) -> dict:
+    """Evaluate ``field`` against the exact distance to an articulated ``body`` in each of ``configs`` (K, dof).
+
+    The band totals of ``config`` are spread evenly over the configurations. The report holds the bands over
+    all points, and per configuration the near-band MAE: its median, 90th percentile and worst, with the
+    worst configuration itself.
+    """
+    from tqdm.auto import tqdm
+
+    from redsdf.surface import sample_dense_posed
+
+    config = config or EvalConfig()
+    configs = body.check_q(configs)
+    per = {band: max(1, getattr(config, f"{band}_points") // len(configs)) for band in ("near", "mid", "far")}
+    rng = np.random.default_rng(config.seed)
+    predicted, truth, near_mae = [], [], []
+    for q in tqdm(configs, desc="evaluate", unit="config", disable=not progress):
+        parts = []
+        for band, spread in (("near", config.near), ("mid", config.mid)):
+            points, _ = sample_dense_posed(body, q, per[band], seed=int(rng.integers(2**31)))
+            direction = rng.normal(size=points.shape)
+            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+            parts.append(points + direction * rng.uniform(0, spread, size=(len(points), 1)))
+        parts.append(_ball(rng, body.centre, config.far_factor * body.radius, per["far"]))
+        x = np.concatenate(parts)
+        truth.append(body.exact(x, q))
+        predicted.append(field.distance(x, q))
+        error = np.abs(predicted[-1][0] - truth[-1][0])[np.abs(truth[-1][0]) < config.near]
+        near_mae.append(float(error.mean() * 1e3) if len(error) else float("nan"))
+    stack = lambda pairs: (np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs]))
+    report = {"body": body.name, "config": config.to_dict(), **compare(stack(predicted), stack(truth), config)}
+    near_mae = np.array(near_mae)
+    worst = int(np.nanargmax(near_mae))
+    report["configurations"] = {
+        "count": int(len(configs)), "near_mae_mm_median": float(np.nanmedian(near_mae)),
+        "near_mae_mm_p90": float(np.nanquantile(near_mae, 0.9)), "near_mae_mm_worst": float(near_mae[worst]),
+        "worst_index": worst, "worst_q": configs[worst].tolist(), "joint_names": list(body.joint_names)}
+    return report
+
+
+def _ball(rng: np.random.Generator, centre: np.ndarray, radius: float, count: int) -> np.ndarray:
+    """(count, 3) points uniform in the ball of ``radius`` metres around ``centre``."""
+    direction = rng.normal(size=(count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    return centre + direction * radius * rng.uniform(0, 1, size=(count, 1)) ** (1 / 3)
+
+
 def format_report(report: dict) -> str:
     """The report as a markdown table a person reads."""
     rows = ["| band | points | MAE (mm) | RMSE (mm) | p99 (mm) | relative error | gradient angle mean / median (deg) |",
@@ -143,6 +188,11 @@ def format_report(report: dict) -> str:
                     f"{_percent(b.get('relative_error'))} | {b['gradient_angle_mean_deg']:.2f} / "
                     f"{b['gradient_angle_median_deg']:.2f} |")
     lines = [f"Body `{report['body']}`", "", *rows, ""]
+    if "configurations" in report:
+        c = report["configurations"]
+        lines += [f"Over {c['count']} configurations, near-band MAE per configuration: median "
+                  f"{c['near_mae_mm_median']:.2f} mm, 90th percentile {c['near_mae_mm_p90']:.2f} mm, worst "
+                  f"{c['near_mae_mm_worst']:.2f} mm (configuration {c['worst_index']}).", ""]
     if report["near"].get("sign_accuracy") is not None:
         lines.append(f"Sign accuracy within {report['config']['near'] * 100:g} cm: "
                      f"{report['near']['sign_accuracy'] * 100:.2f} %")

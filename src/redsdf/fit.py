@@ -13,7 +13,7 @@ import numpy as np
 from redsdf.atomic import write_text
 from redsdf.dataset import Dataset, SurfaceDataConfig, build_static
 from redsdf.errors import CheckpointError, DatasetError
-from redsdf.evaluate import EvalConfig, evaluate, write_report
+from redsdf.evaluate import EvalConfig, evaluate, evaluate_configurations, write_report
 from redsdf.geometry.bodies import Body, load_body
 from redsdf.model import checkpoint
 from redsdf.model.field import LearnedField
@@ -143,6 +143,8 @@ def record_evaluation(model: LearnedField, out: Path, report: dict) -> None:
                                                                       "sign_accuracy", "points")}
                for band in ("near", "mid", "far")}
     summary["chamfer_mm"] = report.get("chamfer_mm")
+    if "configurations" in report:
+        summary["configurations"] = report["configurations"]
     checkpoint.save(model, out, extra={"evaluation": summary})
 
 
@@ -165,3 +167,79 @@ def check_body(model: LearnedField, body: Body, force: bool = False) -> None:
                               f"not '{body.name}' (geometry {body.fingerprint}); pass --force to evaluate anyway")
     if model.dof != body.dof:
         raise CheckpointError(f"checkpoint takes {model.dof} joint values, body '{body.name}' has {body.dof}")
+
+
+@dataclass
+class ArticulatedFitConfig:
+    """``fit`` for an articulated body: per-configuration data, training, held-out evaluation, pictures."""
+
+    data: "ArticulatedDataConfig" = None  # type: ignore[assignment]  # filled in __post_init__
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    eval_configs: int = 200  # held-out configurations, drawn with another seed than the data's
+    train_minutes: float | None = None
+    workers: int | None = None  # data generation processes (default: all cores)
+    picture_resolution: int = 200
+    mesh_resolution: int = 96
+
+    def __post_init__(self) -> None:
+        from redsdf.generate import ArticulatedDataConfig
+
+        if self.data is None:
+            self.data = ArticulatedDataConfig()
+
+
+def articulated_budget(name: str) -> ArticulatedFitConfig:
+    """The budgets of ``budget`` for articulated bodies: configurations, points per configuration and time."""
+    from redsdf.generate import ArticulatedDataConfig
+
+    small_eval = EvalConfig(near_points=2_000, mid_points=1_000, far_points=1_000, chamfer_resolution=0)
+    presets = {
+        "tiny": ArticulatedFitConfig(ArticulatedDataConfig(configs=4, surface_points=1_000, configs_per_shard=2),
+                                     TrainConfig(epochs=2, steps_per_epoch=3, batch_size=256, val_rows=2_000,
+                                                 model=ReDSDFConfig(hidden=64)),
+                                     small_eval, eval_configs=2, picture_resolution=40, mesh_resolution=32),
+        "minute": ArticulatedFitConfig(ArticulatedDataConfig(configs=40, surface_points=3_000),
+                                       TrainConfig(steps_per_epoch=50, batch_size=2048, val_rows=10_000,
+                                                   model=ReDSDFConfig(hidden=128)),
+                                       replace(small_eval, near_points=10_000, mid_points=5_000, far_points=5_000),
+                                       eval_configs=20, train_minutes=1.0, picture_resolution=120,
+                                       mesh_resolution=64),
+        "default": ArticulatedFitConfig(ArticulatedDataConfig(configs=1000, surface_points=5_000),
+                                        TrainConfig(steps_per_epoch=200, model=ReDSDFConfig(hidden=256)),
+                                        replace(EvalConfig(), chamfer_resolution=0), train_minutes=30),
+        "hour": ArticulatedFitConfig(ArticulatedDataConfig(configs=2000, surface_points=10_000),
+                                     TrainConfig(steps_per_epoch=400), replace(EvalConfig(), chamfer_resolution=0),
+                                     train_minutes=55),
+    }
+    if name not in presets:
+        raise ValueError(f"unknown budget '{name}'; known: {', '.join(presets)}")
+    return presets[name]
+
+
+def fit_articulated(body, out: str | os.PathLike, config: ArticulatedFitConfig | None = None,
+                    ray_address: str | None = None) -> dict:
+    """Fit a ReDSDF d(x, q) to an articulated body and evaluate it on configurations it never saw.
+
+    Writes into ``out``: data/, model.safetensors + model.json, eval.json + eval.md (held-out configurations),
+    pictures/ (at the reference configuration) and fit_config.json. Rerunning resumes every stage.
+    """
+    from redsdf.generate import build_articulated
+    from redsdf.geometry.articulated import sample_configurations
+    from redsdf.pictures import write_pictures
+
+    config = config or articulated_budget("default")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = build_articulated(body, out / "data", config.data, workers=config.workers, ray_address=ray_address,
+                                progress=config.train.progress)
+    if config.train_minutes is not None:
+        config = replace(config, train=timed(config.train, dataset, config.train_minutes, out))
+    write_text(out / "fit_config.json", json.dumps(asdict(config), indent=1))
+    model = train(dataset, out, config.train)
+    held_out, _ = sample_configurations(body, config.eval_configs, seed=[config.data.seed, 1_000_003])
+    report = evaluate_configurations(model, body, held_out, config.eval, progress=config.train.progress)
+    record_evaluation(model, out, report)
+    write_pictures(model, body.posed(body.default_q), out / "pictures", q=body.default_q,
+                   resolution=config.picture_resolution, mesh_resolution=config.mesh_resolution)
+    return report

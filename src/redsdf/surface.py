@@ -46,6 +46,37 @@ def _inside_other_parts(body: Body, points: np.ndarray, tolerance: float = 1e-6)
     return distance < -tolerance
 
 
+_CONTACT = 1e-4  # metres: a link's surface points closer than this to another link count as in contact
+
+
+def sample_dense_posed(body, q: np.ndarray, count: int, seed=0) -> tuple[np.ndarray, np.ndarray]:
+    """``sample_dense`` for an articulated body in configuration q (dof,): points uniform by area with their
+    triangles' normals, minus those inside other links: (M, 3) metres and (M, 3) unit normals, M <= count.
+
+    Samples each link in its own frame, so nothing is rebuilt per configuration.
+    """
+    rng = np.random.default_rng(seed)
+    poses = body.link_poses(q)[0]
+    areas = np.array([link.as_mesh().area for link in body.links])
+    per_link = rng.multinomial(count, areas / areas.sum())
+    everything = np.arange(len(body.links))
+    points, normals = [], []
+    for k, (link, pose, n) in enumerate(zip(body.links, poses, per_link)):
+        if n == 0:
+            continue
+        mesh = link.as_mesh()
+        local, faces = trimesh.sample.sample_surface(mesh, int(n), seed=int(rng.integers(2**31)))
+        x = local @ pose[:3, :3].T + pose[:3, 3]
+        # Keep the points outside every other link, and off their surfaces: where two links touch face to face
+        # the shared face is not the body's boundary, and its normal would give wrong labels one level out.
+        others, _, _ = body.exact.query(x, poses, everything[everything != k]) if len(everything) > 1 else (
+            np.full(len(x), np.inf), None, None)
+        keep = others > _CONTACT
+        points.append(x[keep])
+        normals.append(mesh.face_normals[faces[keep]] @ pose[:3, :3].T)
+    return np.concatenate(points), np.concatenate(normals)
+
+
 # Sensor route (paper III-A): what virtual depth cameras around the object see. The authors used 14 views
 # of 256 x 256 pixels with a 90 degree field of view; their normals came from Open3D (radius 0.05 m, 50
 # neighbours, oriented towards the camera) on a robot about 1 m across, hence 0.05 body radii here.

@@ -7,6 +7,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from typing import Callable
 from pathlib import Path
@@ -159,13 +160,26 @@ class _Resume:
         return state
 
 
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); joins the process group when started by torchrun with more than one process."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("gloo")  # CPU processes; gloo also works where NCCL is missing
+    return int(os.environ.get("RANK", "0")), world
+
+
 def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None) -> LearnedField:
     """Train a field network on ``dataset`` and keep the best validation checkpoint in ``out``.
 
     Resumes from ``out``/resume when it exists and was made with the same data and configuration.
+    Under ``torchrun --nproc-per-node N`` it trains data-parallel (DDP): every process takes 1/N of each batch,
+    gradients are averaged, so the run follows the single-process one; process 0 writes the files.
     Returns the best model (also saved in ``out`` as model.safetensors + model.json).
     """
     config = config or TrainConfig()
+    rank, world = _distributed()
+    if config.batch_size % world:
+        raise RedsdfError(f"batch size {config.batch_size} does not split evenly over {world} processes")
     dataset = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -181,6 +195,10 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
 
     model = new_model(dataset, config.model)
     net = model.net.train()
+    if world > 1:
+        # The double backward of the normal terms leaves some gradients transposed; DDP copies them, correctly.
+        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
+    step_net = net if world == 1 else torch.nn.parallel.DistributedDataParallel(net)
     method = METHODS[config.method]
     loss_config = bind_loss(config.loss, net)
     steps = config.steps_per_epoch or math.ceil(len(split.train) / config.batch_size)
@@ -199,11 +217,13 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
     state = state or {"fingerprint": fingerprint, "epoch": 0, "best": math.inf, "best_epoch": -1,
                       "since_best": 0, "log": [], "seconds": 0.0}
     started = time.monotonic() - state["seconds"]
-    bar = _progress(config, total=config.epochs * steps, initial=state["epoch"] * steps)
+    writer = rank == 0
+    bar = _progress(replace(config, progress=config.progress and writer), total=config.epochs * steps,
+                    initial=state["epoch"] * steps)
     while state["epoch"] < config.epochs and state["since_best"] < config.patience:
         epoch = state["epoch"]
-        train_terms = _train_epoch(net, dataset, split.train, config, loss_config, steps, epoch, optimiser,
-                                   scheduler, bar)
+        train_terms = _train_epoch(step_net, dataset, split.train, config, loss_config, steps, epoch, optimiser,
+                                   scheduler, bar, part=(rank, world))
         net.eval()
         val_terms = _evaluate_loss(net, val_batch, method, loss_config)
         net.train()
@@ -213,17 +233,29 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
                              "lr": scheduler.get_last_lr()[0], "train": train_terms, "val": val_terms})
         if val_terms["total"] < state["best"]:
             state.update(best=val_terms["total"], best_epoch=epoch + 1, since_best=0)
-            checkpoint.save(model, out, extra=_training_record(dataset, split, config, state))
+            if writer:
+                checkpoint.save(model, out, extra=_training_record(dataset, split, config, state))
         else:
             state["since_best"] += 1
-        resume.save(net, optimiser, scheduler, state)
+        if writer:
+            resume.save(net, optimiser, scheduler, state)
         bar.set_postfix(loss=f"{train_terms['total']:.2e}", val_mae_mm=f"{val_terms['mae'] * 1e3:.2f}")
-        if config.max_minutes is not None and state["seconds"] > 60 * config.max_minutes:
+        if _out_of_time(config, state["seconds"], world):
             break
     bar.close()
-    best = checkpoint.load(out)
-    write_text(out / "training_log.json", json.dumps(state["log"], indent=1))
-    return best
+    if writer:
+        write_text(out / "training_log.json", json.dumps(state["log"], indent=1))
+    if world > 1:
+        torch.distributed.barrier()  # the others read the checkpoint process 0 has just written
+    return checkpoint.load(out)
+
+
+def _out_of_time(config: TrainConfig, seconds: float, world: int) -> bool:
+    """Whether the time budget is spent; under DDP process 0's clock decides, so all processes stop together."""
+    over = torch.tensor([float(config.max_minutes is not None and seconds > 60 * config.max_minutes)])
+    if world > 1:
+        torch.distributed.broadcast(over, src=0)
+    return bool(over.item())
 
 
 def bind_loss(loss_config, net):
@@ -234,13 +266,14 @@ def bind_loss(loss_config, net):
 
 
 def _train_epoch(net, dataset: Dataset, train_rows: np.ndarray, config: TrainConfig, loss_config, steps: int,
-                 epoch: int, optimiser, scheduler, bar) -> dict[str, float]:
+                 epoch: int, optimiser, scheduler, bar, part: tuple[int, int] = (0, 1)) -> dict[str, float]:
     # The order depends on (seed, epoch) only, so a resumed run sees the same batches as an uninterrupted one.
     order = np.random.default_rng([config.seed, epoch]).permutation(len(train_rows))
     sums: dict[str, float] = {}
     for step in range(steps):
         start = (step * config.batch_size) % len(order)
         picked = np.sort(train_rows[order[start:start + config.batch_size]])
+        picked = picked[part[0]::part[1]]  # this process's share of the batch (all of it without DDP)
         batch = batch_tensors(dataset.take(picked), dataset.configs)
         out = net(batch["x"], batch["q"])
         terms = METHODS[config.method].loss_fn(out, batch["distance"], batch["normal"], batch["weight"], loss_config)

@@ -164,5 +164,6 @@ def match_names(patterns: tuple[str, ...], names: list[str], what: str) -> list[
     """Names matching any pattern, in ``names`` order; InputError for a pattern that matches none."""
     for pattern in patterns:
         if not fnmatch.filter(names, pattern):
-            raise InputError(f"no {what} matches '{pattern}'; {what}s are: {', '.join(names)}")
+            shown = ", ".join(names[:12]) + (f", ... ({len(names)} in all)" if len(names) > 12 else "")
+            raise InputError(f"no {what} matches '{pattern}'; {what}s are: {shown}")
     return [n for n in names if any(fnmatch.fnmatchcase(n, p) for p in patterns)]

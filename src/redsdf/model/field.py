@@ -30,6 +30,7 @@ class Field(ABC):
 
     body_name: str = ""
     joint_names: tuple[str, ...] = ()
+    joint_limits: np.ndarray | None = None  # (dof, 2) radians or metres; None: not checked
 
     @property
     def dof(self) -> int:
@@ -78,10 +79,19 @@ class Field(ABC):
         if q_np.ndim == 1:
             q_np = np.broadcast_to(q_np, (n, q_np.shape[0]))
         if q_np.ndim != 2 or q_np.shape != (n, self.dof):
-            raise InputError(f"q must have shape ({self.dof},) or ({n}, {self.dof}) for body '{self.body_name}', "
-                             f"got {np.shape(q)}")
+            raise InputError(f"q must have shape ({self.dof},) or ({n}, {self.dof}) for body '{self.body_name}' "
+                             f"({', '.join(self.joint_names) or 'a static body'}), got {np.shape(q)}: is it "
+                             f"the configuration of another body?")
         if not np.isfinite(q_np).all():
             raise InputError("q has NaN or infinite values")
+        if self.joint_limits is not None and len(q_np):
+            low, high = self.joint_limits[:, 0] - 1e-6, self.joint_limits[:, 1] + 1e-6
+            outside = (q_np < low) | (q_np > high)
+            if outside.any():
+                row, col = np.argwhere(outside)[0]
+                raise InputError(f"q[{col}] = {q_np[row, col]:.4g} is outside the limits of joint "
+                                 f"'{self.joint_names[col]}' [{self.joint_limits[col, 0]:.4g}, "
+                                 f"{self.joint_limits[col, 1]:.4g}] that body '{self.body_name}' was trained on")
         return torch.as_tensor(np.ascontiguousarray(q_np, dtype=np.float32))
 
     def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
@@ -108,6 +118,9 @@ class LearnedField(Field):
         self.body_name = body_name
         self.joint_names = tuple(joint_names)
         self.metadata = metadata or {}
+        limits = self.metadata.get("body", {}).get("joint_limits")
+        if limits is not None and len(limits) == len(self.joint_names) and self.joint_names:
+            self.joint_limits = np.asarray(limits, dtype=np.float64).reshape(-1, 2)
 
     @property
     def centre(self) -> np.ndarray:
