@@ -203,8 +203,11 @@ class Dataset:
         unique = np.unique(groups)
         rng = np.random.default_rng(seed)
         order = rng.permutation(len(unique))
-        n_train = int(round(fractions[0] * len(unique)))
         n_val = int(round(fractions[1] * len(unique)))
+        n_test = int(round(fractions[2] * len(unique)))
+        if len(unique) >= 3:  # a few configurations still get one held out for validation and one for test
+            n_val, n_test = max(1, n_val), max(1, n_test)
+        n_train = len(unique) - n_val - n_test
         part_of_group = np.empty(len(unique), dtype=np.int8)
         part_of_group[order[:n_train]] = 0
         part_of_group[order[n_train:n_train + n_val]] = 1

@@ -52,7 +52,7 @@ class ArticulatedBody:
         self.link_names = tuple(n for n in full.link_names if n in geometry and n not in removed)
         if not self.link_names:
             raise InputError(f"no link with geometry is left of {spec.urdf} after excluding {', '.join(spec.exclude)}")
-        self.chain = Chain(_joints_above(parsed.joints, full, self.link_names), self._configuration(spec, full))
+        self.chain = full.restricted(list(self.link_names), self._configuration(spec, full))
         self.links = tuple(Body(name, tuple(geometry[name])) for name in self.link_names)
         self._chain_index = np.array([self.chain.link_index[n] for n in self.link_names])
         self.name = spec.name or resolve_urdf(spec.urdf).stem
@@ -226,16 +226,6 @@ def _hull(link: str, below: list[str], geometry: dict, chain: Chain, poses: np.n
     vertices = [mesh.vertices @ (to_link @ poses[chain.link_index[b]])[:3, :3].T
                 + (to_link @ poses[chain.link_index[b]])[:3, 3] for b in below for mesh in geometry[b]]
     return trimesh.convex.convex_hull(np.concatenate(vertices))
-
-
-def _joints_above(joints: list, full: Chain, links: tuple[str, ...]) -> list:
-    """The joints on the paths from the root to ``links``: the chain that moves the kept geometry only."""
-    needed = set()
-    for link in links:
-        while link is not None and link not in needed:
-            needed.add(link)
-            link = full.parent_of(link)
-    return [j for j in joints if j.child in needed]
 
 
 class ArticulatedDistance:

@@ -69,6 +69,19 @@ class Chain:
         self.upper = np.array([self.joints[n].upper for n in joint_names])
         self._origins = torch.from_numpy(np.stack([np.eye(4) if j is None else j.origin for j in self._joint_of]))
         self._axes = torch.from_numpy(np.stack([np.zeros(3) if j is None else j.axis for j in self._joint_of]))
+        # Per link, the constant parts of its joint's motion as 4x4 matrices: a rotation by t about axis a is
+        # I + sin(t) K + (1 - cos(t)) K^2 with K the cross-product matrix of a; a translation is I + t A.
+        generators = np.zeros((len(self._joint_of), 2, 4, 4))
+        for k, joint in enumerate(self._joint_of):
+            if joint is None or joint.type not in MOVABLE:
+                continue
+            if joint.type == "prismatic":
+                generators[k, 0, :3, 3] = joint.axis
+            else:
+                x, y, z = joint.axis
+                skew = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+                generators[k, 0, :3, :3], generators[k, 1, :3, :3] = skew, skew @ skew
+        self._generators = torch.from_numpy(generators)
 
     @property
     def dof(self) -> int:
@@ -118,17 +131,20 @@ class Chain:
         values = self._values(q)
         origins = self._origins.to(q.dtype)
         axes = self._axes.to(q.dtype)
-        eye = torch.eye(4, dtype=q.dtype, device=q.device).expand(q.shape[0], 4, 4)
-        poses = [eye]
+        generators = self._generators.to(q.dtype)
+        eye = torch.eye(4, dtype=q.dtype, device=q.device)
+        poses = [eye.expand(q.shape[0], 4, 4)]
         joint_frames = {}
         for k in range(1, len(self.link_names)):
             joint = self._joint_of[k]
             frame = poses[self._parent[k]] @ origins[k]
             if joint.type in MOVABLE:
-                axis = axes[k]
-                motion = (_translation(axis, values[joint.name]) if joint.type == "prismatic"
-                          else _rotation(axis, values[joint.name]))
-                joint_frames[joint.name] = (frame[:, :3, :3] @ axis, frame[:, :3, 3])
+                value = values[joint.name][:, None, None]
+                if joint.type == "prismatic":
+                    motion = eye + value * generators[k, 0]
+                else:
+                    motion = eye + torch.sin(value) * generators[k, 0] + (1 - torch.cos(value)) * generators[k, 1]
+                joint_frames[joint.name] = (frame[:, :3, :3] @ axes[k], frame[:, :3, 3])
                 frame = frame @ motion
             poses.append(frame)
         return torch.stack(poses, dim=1), joint_frames
@@ -148,20 +164,33 @@ class Chain:
         poses = poses[0]
         rotation, translation = poses[links, :3, :3], poses[links, :3, 3]
         positions = (rotation @ points.unsqueeze(-1)).squeeze(-1) + translation
-        jacobian = torch.zeros(len(links), 3, self.dof, dtype=q.dtype, device=q.device)
-        ancestors = self._ancestor_joints()
-        for column, name in enumerate(self.joint_names):
-            for driven, factor in self._driven_by(name):
-                moved = torch.from_numpy(ancestors[driven][links])
-                if not moved.any():
-                    continue
-                axis, origin = frames[driven][0][0], frames[driven][1][0]
-                if self.joints[driven].type == "prismatic":
-                    column_values = axis.expand(len(links), 3)
-                else:
-                    column_values = torch.cross(axis.expand(len(links), 3), positions - origin, dim=1)
-                jacobian[:, :, column] += factor * column_values * moved.unsqueeze(1).to(q.dtype)
-        return positions, jacobian
+        columns = self._jacobian_columns(links)
+        names = [name for name, _, _ in columns]
+        axis = torch.stack([frames[n][0][0] for n in names])  # (C, 3) world axes
+        origin = torch.stack([frames[n][1][0] for n in names])  # (C, 3)
+        mask = torch.stack([m for _, m, _ in columns], dim=1).to(q.dtype)  # (P, C): which points each moves
+        factor = torch.tensor([f for _, _, f in columns], dtype=q.dtype)
+        prismatic = torch.tensor([self.joints[n].type == "prismatic" for n in names])
+        lever = positions.unsqueeze(1) - origin.unsqueeze(0)  # (P, C, 3)
+        velocity = torch.where(prismatic[None, :, None], axis.expand_as(lever),
+                               torch.cross(axis.expand_as(lever), lever, dim=2))
+        velocity = velocity * (mask * factor).unsqueeze(2)  # (P, C, 3)
+        jacobian = torch.zeros(len(links), self.dof, 3, dtype=q.dtype, device=q.device)
+        jacobian.index_add_(1, self._jacobian_columns(links, index=True), velocity)
+        return positions, jacobian.transpose(1, 2)
+
+    def _jacobian_columns(self, links: np.ndarray, index: bool = False):
+        """(driven joint, (P,) bool mask of the points it moves, multiplier) per joint moved by q, or with
+        ``index`` the (C,) column of q behind each; cached per set of links, as a controller asks every step."""
+        key = links.tobytes()
+        cache = self.__dict__.setdefault("_columns_cache", {})
+        if key not in cache:
+            ancestors = self._ancestor_joints()
+            pairs = [(column, driven, factor) for column, name in enumerate(self.joint_names)
+                     for driven, factor in self._driven_by(name)]
+            cache[key] = ([(d, torch.from_numpy(ancestors[d][links]), f) for _, d, f in pairs],
+                          torch.tensor([c for c, _, _ in pairs]))
+        return cache[key][1] if index else cache[key][0]
 
     def _driven_by(self, name: str) -> list[tuple[str, float]]:
         """Joints moved by configuration joint ``name``: itself, and its mimics with their multipliers."""
@@ -182,6 +211,20 @@ class Chain:
             self._ancestors = moved
         return self._ancestors
 
+    def restricted(self, links: list[str], joint_names: tuple[str, ...] | None = None) -> "Chain":
+        """The chain of the joints from the root to ``links`` only, for fast kinematics of a few links (an arm);
+        q holds ``joint_names`` (default: this chain's joints that move them)."""
+        needed = set()
+        for link in links:
+            while link is not None and link not in needed:
+                needed.add(link)
+                link = self.parent_of(link)
+        joints = [j for j in self.joints.values() if j.child in needed]
+        names = {j.name for j in joints}
+        if joint_names is None:
+            joint_names = tuple(n for n in self.joint_names if n in names)
+        return Chain(joints, joint_names, {k: v for k, v in self.fixed_values.items() if k in names})
+
     def subtree(self, link: str) -> list[str]:
         """``link`` and every link below it."""
         start = self.link_index[link]
@@ -194,23 +237,3 @@ class Chain:
     def parent_of(self, link: str) -> str | None:
         parent = self._parent[self.link_index[link]]
         return None if parent < 0 else self.link_names[parent]
-
-
-def _rotation(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """(B, 4, 4) rotation by ``angle`` (B,) radians about the unit ``axis`` (3,) (Rodrigues)."""
-    x, y, z = axis
-    zero = torch.zeros((), dtype=axis.dtype)
-    skew = torch.stack([torch.stack([zero, -z, y]), torch.stack([z, zero, -x]), torch.stack([-y, x, zero])])
-    sin, cos = torch.sin(angle)[:, None, None], torch.cos(angle)[:, None, None]
-    rotation = torch.eye(3, dtype=axis.dtype) + sin * skew + (1 - cos) * (skew @ skew)
-    out = torch.zeros(len(angle), 4, 4, dtype=axis.dtype, device=angle.device)
-    out[:, :3, :3] = rotation
-    out[:, 3, 3] = 1
-    return out
-
-
-def _translation(axis: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
-    """(B, 4, 4) translation by ``distance`` (B,) metres along the unit ``axis`` (3,)."""
-    out = torch.eye(4, dtype=axis.dtype, device=distance.device).repeat(len(distance), 1, 1)
-    out[:, :3, 3] = distance[:, None] * axis
-    return out
