@@ -82,9 +82,21 @@ def _spheres(body, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(links), np.array(centres), np.array(radii)
 
 
+def _network(model: str, hidden: int | None):
+    """The checkpoint's network, or a random one of the self-collision model's shape (8 joints)."""
+    if not hidden:
+        return redsdf.load(model).net
+    from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
+
+    torch.manual_seed(0)
+    return ReDSDFNet(ReDSDFConfig(hidden=hidden), dof=8).eval()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="tiago-self", help="TIAGo self-collision checkpoint (default: shipped)")
+    parser.add_argument("--hidden", type=int, help="time a random network of this width instead (5 layers, 8 "
+                        "joints, as the paper's at 512)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--json", help="also write the numbers here")
@@ -102,7 +114,7 @@ def main() -> None:
     q_right = torch.from_numpy(rng.uniform(arm_chain.lower, arm_chain.upper)[None])
     q_left = torch.from_numpy(rng.uniform(arm_chain.lower, arm_chain.upper).astype(np.float32))
 
-    net = redsdf.load(args.model).net
+    net = _network(args.model, args.hidden)
     query = FastQuery(net)
 
     def kinematics():
@@ -140,7 +152,7 @@ def main() -> None:
         return sphere_distance(x.float(), centres.float()), jacobian
 
     centres_now = sphere_chain.point_jacobian(q_left64, sphere_index, sphere_local_t)[0].float()
-    result = {"threads": args.threads, "points": 132, "model": args.model, "width": net.config.hidden,
+    result = {"threads": args.threads, "points": 132, "model": f"random {args.hidden} x 5" if args.hidden else args.model, "width": net.config.hidden,
               "kinematics": _timed(kinematics, args.repeats), "redsdf_query": _timed(redsdf_query, args.repeats),
               "redsdf_step": _timed(redsdf_step, args.repeats), "sphere_step": _timed(sphere_step, args.repeats),
               "sphere_query": _timed(lambda: sphere_distance(positions, centres_now), args.repeats)}

@@ -69,8 +69,8 @@ def sample_dense_posed(body, q: np.ndarray, count: int, seed=0) -> tuple[np.ndar
         x = local @ pose[:3, :3].T + pose[:3, 3]
         # Keep the points outside every other link, and off their surfaces: where two links touch face to face
         # the shared face is not the body's boundary, and its normal would give wrong labels one level out.
-        others, _, _ = body.exact.query(x, poses, everything[everything != k]) if len(everything) > 1 else (
-            np.full(len(x), np.inf), None, None)
+        others, _, _ = body.exact.query(x, poses, everything[everything != k], below=_CONTACT) if len(
+            everything) > 1 else (np.full(len(x), np.inf), None, None)
         keep = others > _CONTACT
         points.append(x[keep])
         normals.append(mesh.face_normals[faces[keep]] @ pose[:3, :3].T)

@@ -208,7 +208,7 @@ class ArticulatedBody:
             if not others:
                 continue
             x = local @ poses[k, :3, :3].T + poses[k, :3, 3]
-            distance, _, which = exact.query(x, poses, np.array(others))
+            distance, _, which = exact.query(x, poses, np.array(others), below=-COLLISION_DEPTH)
             hits = np.unique(which[distance < -COLLISION_DEPTH])
             found.update(tuple(sorted((k, int(j)))) for j in hits)
             if found and stop_at_first:
@@ -228,6 +228,9 @@ def _hull(link: str, below: list[str], geometry: dict, chain: Chain, poses: np.n
     return trimesh.convex.convex_hull(np.concatenate(vertices))
 
 
+_ANCHORS = 64  # surface points per link for the upper bound of ArticulatedDistance.query
+
+
 class ArticulatedDistance:
     """Exact signed distance to an articulated body in configuration q: the minimum over its links of the
     distance to each link's meshes, computed in the link's frame so that nothing is rebuilt per configuration."""
@@ -237,6 +240,18 @@ class ArticulatedDistance:
         self._links = [ExactDistance(link) for link in body.links]
         self._centres = np.array([link.centre for link in body.links])  # (L, 3) link frame
         self._radii = np.array([link.radius for link in body.links])
+        # A few points on each link's surface, in its frame: the distance to the nearest is an upper bound.
+        self._anchors = [trimesh.sample.sample_surface(link.as_mesh(), _ANCHORS, seed=k)[0]
+                         for k, link in enumerate(body.links)]
+
+    def _anchor_bound(self, x: np.ndarray, poses: np.ndarray, links: np.ndarray) -> np.ndarray:
+        """(N,) distance from x to the nearest anchor point of ``links``: at least the distance to the body."""
+        if len(x) < 256:  # a tree costs more than it saves on few points
+            return np.full(len(x), np.inf)
+        from scipy.spatial import cKDTree
+
+        anchors = np.concatenate([self._anchors[k] @ poses[k, :3, :3].T + poses[k, :3, 3] for k in links])
+        return cKDTree(anchors).query(x)[0]
 
     def spheres(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounding spheres of the links posed by ``poses`` (L, 4, 4): centres (L, 3) and radii (L,), metres."""
@@ -253,22 +268,26 @@ class ArticulatedDistance:
         distance, gradient, _ = self.query(x, poses, np.arange(len(self._links)))
         return distance, gradient
 
-    def query(self, x: np.ndarray, poses: np.ndarray, links: np.ndarray
+    def query(self, x: np.ndarray, poses: np.ndarray, links: np.ndarray, below: float = np.inf
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (N,), gradient (N, 3) and the attaining link (N,) over the links ``links`` posed by ``poses``.
 
-        A link is queried only for the points where its bounding sphere could hold the minimum: the distance
-        to a link lies within |x - c| -+ r of its sphere, also inside it.
+        Branch and bound: the distance to a link is at least |x - c| - r of its bounding sphere (also inside
+        it), and the distance to the body at most the distance to the nearest of a few surface points of
+        the links; a link is queried only for the points where it could still hold the minimum. With
+        ``below`` only distances under it are wanted: where the minimum is above it, ``distance`` is some
+        value above it (or inf) rather than exact.
         """
         centres, radii = self.spheres(poses)
         gap = np.linalg.norm(x[:, None, :] - centres[None, links], axis=2)  # (N, K)
-        lower, upper = gap - radii[links], gap + radii[links]
-        bound = upper.min(axis=1)
+        lower = gap - radii[links]
+        best = np.minimum((gap + radii[links]).min(axis=1), self._anchor_bound(x, poses, links))
+        best = np.minimum(best, below)
         distance = np.full(len(x), np.inf)
         gradient = np.zeros((len(x), 3))
         which = np.full(len(x), -1)
-        for column in np.argsort(lower.min(axis=0)):
-            candidates = np.flatnonzero(lower[:, column] <= bound)
+        for column in np.argsort(lower.mean(axis=0)):  # nearest links first: the bound tightens fastest
+            candidates = np.flatnonzero(lower[:, column] <= best)
             if len(candidates) == 0:
                 continue
             link = links[column]
@@ -277,6 +296,7 @@ class ArticulatedDistance:
             better = d < distance[candidates]
             rows = candidates[better]
             distance[rows], gradient[rows], which[rows] = d[better], g[better] @ rotation.T, link
+            best[rows] = np.minimum(best[rows], d[better])
         return distance, gradient, which
 
 
