@@ -107,7 +107,12 @@ def _articulated_data_config(args, base):
 def cmd_data_urdf(args, human: bool = False) -> None:
     from redsdf.generate import ArticulatedDataConfig, build_articulated, human_data_config
 
-    body = _articulated_body(args, "human" if human else args.urdf)
+    if human and args.smpl:
+        from redsdf.geometry.smpl import SmplBody, SmplSpec
+
+        body = SmplBody(SmplSpec(args.smpl, gender=args.gender, pose_range=args.pose_range))
+    else:
+        body = _articulated_body(args, "human" if human else args.urdf)
     base = human_data_config() if human else ArticulatedDataConfig()
     dataset = build_articulated(body, args.out, _articulated_data_config(args, base), workers=args.workers,
                                 ray_address=args.ray)
@@ -132,11 +137,10 @@ def _body_for(model, mesh: str | None):
     from redsdf.geometry.bodies import load_body
 
     recorded = model.metadata.get("body", {})
-    if mesh is None and recorded.get("kind") == "urdf":
-        from redsdf.geometry.articulated import ArticulatedBody
-        from redsdf.geometry.urdf import BodySpec
+    if mesh is None and recorded.get("kind") in ("urdf", "smpl"):
+        from redsdf.geometry.articulated import body_from_spec
 
-        return ArticulatedBody(BodySpec.from_dict(recorded["spec"]))
+        return body_from_spec({**recorded["spec"], "kind": recorded["kind"]})
     source = mesh or recorded.get("source")
     if not source:
         raise RedsdfError("the checkpoint does not record its mesh; pass --mesh MESH")
@@ -287,6 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
     urdf.set_defaults(run=cmd_data_urdf)
     human = data.add_parser("human", help="per-pose data of example-robot-data's human (36 joints, y-up turned z-up)")
     human.add_argument("--out", required=True, help="dataset folder (an interrupted run there resumes)")
+    human.add_argument("--smpl", metavar="MODEL_DIR", help="a SMPL body instead, from your model files (folder "
+                       "with smpl/SMPL_NEUTRAL.pkl; licence-gated, never shipped; needs pip install smplx)")
+    human.add_argument("--gender", default="neutral", choices=("neutral", "female", "male"), help="with --smpl")
+    human.add_argument("--pose-range", type=float, default=0.5, help="with --smpl: radians per axis-angle "
+                       "component of the sampled body poses")
     _add_urdf_options(human)
     _add_data_options(human)
     human.set_defaults(run=cmd_data_human)

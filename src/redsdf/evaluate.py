@@ -134,7 +134,7 @@ def evaluate_configurations(field: Field, body, configs: np.ndarray, config: Eva
     """
     from tqdm.auto import tqdm
 
-    from redsdf.surface import sample_dense_posed
+    from redsdf.surface import sample_posed
 
     config = config or EvalConfig()
     configs = body.check_q(configs)
@@ -144,7 +144,7 @@ def evaluate_configurations(field: Field, body, configs: np.ndarray, config: Eva
     for q in tqdm(configs, desc="evaluate", unit="config", disable=not progress):
         parts = []
         for band, spread in (("near", config.near), ("mid", config.mid)):
-            points, _ = sample_dense_posed(body, q, per[band], seed=int(rng.integers(2**31)))
+            points, _ = sample_posed(body, q, per[band], seed=int(rng.integers(2**31)))
             direction = rng.normal(size=points.shape)
             direction /= np.linalg.norm(direction, axis=1, keepdims=True)
             parts.append(points + direction * rng.uniform(0, spread, size=(len(points), 1)))

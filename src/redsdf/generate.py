@@ -13,9 +13,8 @@ import numpy as np
 
 from redsdf.dataset import Dataset, DatasetWriter, make_rows
 from redsdf.errors import DatasetError, InputError
-from redsdf.geometry.articulated import ArticulatedBody, sample_configurations
-from redsdf.geometry.urdf import BodySpec
-from redsdf.surface import sample_dense_posed
+from redsdf.geometry.articulated import ArticulatedBody, body_from_spec, sample_configurations
+from redsdf.surface import sample_posed
 
 # The authors' levels (metres; field notes): TIAGo's are the static ones without +1 mm, the human's are denser
 # near the surface. Both plus the surface itself, as for static bodies (augment.PAPER_STATIC_LEVELS).
@@ -69,7 +68,7 @@ _BODIES: dict[str, ArticulatedBody] = {}  # per worker process: the body is buil
 def _body(spec: dict) -> ArticulatedBody:
     key = json.dumps(spec, sort_keys=True)
     if key not in _BODIES:
-        _BODIES[key] = ArticulatedBody(BodySpec.from_dict(spec))
+        _BODIES[key] = body_from_spec(spec)
     return _BODIES[key]
 
 
@@ -98,7 +97,7 @@ def configuration_rows(body: ArticulatedBody, q: np.ndarray, config: Articulated
 
     rng = np.random.default_rng(seed)
     if config.route == "dense":
-        points, normals = sample_dense_posed(body, q, config.surface_points, seed=int(rng.integers(2**31)))
+        points, normals = sample_posed(body, q, config.surface_points, seed=int(rng.integers(2**31)))
     else:
         from redsdf.surface import sample_sensor
 
@@ -161,10 +160,13 @@ def _local_shards(workers: int, spec: dict, values: dict, pending: list[int]):
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn, not fork: the parent holds Open3D and torch thread pools, which do not survive a fork
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
         futures = [pool.submit(make_shard, spec, values, index) for index in pending]
         for future in as_completed(futures):
             yield future.result()
+    finally:  # on an error or an interrupt, drop the shards not started instead of making them all first
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _ray_shards(address: str, spec: dict, values: dict, pending: list[int]):

@@ -306,23 +306,32 @@ def load_articulated(name_or_path: str, **overrides) -> ArticulatedBody:
     return ArticulatedBody(spec_for(name_or_path, **overrides))
 
 
+def body_from_spec(spec: dict):
+    """The articulated body a recorded spec describes: a URDF body (BodySpec) or, with kind "smpl", a SMPL one."""
+    if spec.get("kind") == "smpl":
+        from redsdf.geometry.smpl import SmplBody, SmplSpec
+
+        return SmplBody(SmplSpec.from_dict(spec))
+    return ArticulatedBody(BodySpec.from_dict(spec))
+
+
 def sample_configurations(body: ArticulatedBody, count: int, seed: int = 0, reject_collisions: bool = True,
                           max_attempts: int | None = None) -> tuple[np.ndarray, dict]:
     """Configurations drawn uniformly within the joint limits, without self-collision when asked; seeded.
 
     Returns (count, dof) float64 configurations and a record {attempts, accepted, rejected}.
-    Raises InputError when fewer than one in max_attempts / count attempts is free of collision.
+    Raises InputError after max_attempts (default: 1000 per configuration asked for) without enough.
     """
     if count < 1:
         raise InputError(f"need at least one configuration, got {count}")
-    max_attempts = max_attempts or 50 * count
+    max_attempts = max_attempts or 1000 * count
     rng = np.random.default_rng(seed)
     accepted, attempts = [], 0
     while len(accepted) < count:
         if attempts >= max_attempts:
             raise InputError(f"only {len(accepted)} of {attempts} sampled configurations of '{body.name}' are free "
                              f"of self-collision; narrow the joints or turn rejection off")
-        q = rng.uniform(body.chain.lower, body.chain.upper)
+        q = rng.uniform(body.limits[:, 0], body.limits[:, 1])
         attempts += 1
         if not reject_collisions or not body.in_collision(q):
             accepted.append(q)

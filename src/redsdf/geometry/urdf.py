@@ -39,7 +39,7 @@ class BodySpec:
 
     @classmethod
     def from_dict(cls, values: dict) -> "BodySpec":
-        values = dict(values)
+        values = {k: v for k, v in values.items() if k != "kind"}
         for key in ("exclude", "hull_below"):
             values[key] = tuple(values.get(key, ()))
         if values.get("joints") is not None:

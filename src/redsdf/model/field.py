@@ -133,3 +133,30 @@ class LearnedField(Field):
 
     def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         return self.net.value(x, q)
+
+
+class MirroredField(Field):
+    """A field seen through a mirror: d'(x, q) = d(M x, q) with M the reflection through a plane of the base
+    frame, and gradient M grad d.
+
+    The paper's self-collision model of TIAGo++ (III-B) learns body + left arm; body + right arm at the same
+    joint values is its mirror image through y = 0, so the left arm's points of interest query
+    ``MirroredField(model)`` with the right arm's joints.
+    """
+
+    def __init__(self, field: Field, axis: int = 1):
+        if axis not in (0, 1, 2):
+            raise ValueError(f"axis must be 0, 1 or 2 (the plane x, y or z = 0), got {axis}")
+        self.field = field
+        self.body_name = f"{field.body_name} mirrored"
+        self.joint_names = field.joint_names
+        self.joint_limits = field.joint_limits
+        self._flip = torch.ones(3)
+        self._flip[axis] = -1
+
+    def _query(self, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        distance, gradient = self.field._query(x * self._flip.to(x.device), q)
+        return distance, gradient * self._flip.to(x.device)
+
+    def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        return self.field._query_distance(x * self._flip.to(x.device), q)
