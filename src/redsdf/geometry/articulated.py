@@ -12,7 +12,7 @@ import torch
 import trimesh
 
 from redsdf.errors import InputError
-from redsdf.geometry.bodies import Body
+from redsdf.geometry.bodies import Body, bounding_ball
 from redsdf.geometry.exact import ExactDistance
 from redsdf.geometry.kinematics import MOVABLE, Chain
 from redsdf.geometry.urdf import BodySpec, match_names, parse_urdf, resolve_urdf, spec_for
@@ -124,15 +124,18 @@ class ArticulatedBody:
                                + np.repeat(poses[:, k, :3, 3], len(v), axis=0) for k, v in enumerate(local)])
 
     @cached_property
-    def centre(self) -> np.ndarray:
-        """(3,) metres: centre of the box around the body over its configurations, the paper's x_c (III-A)."""
-        v = self._reference_vertices
-        return (v.min(axis=0) + v.max(axis=0)) / 2
+    def _ball(self) -> tuple[np.ndarray, float]:
+        return bounding_ball(self._reference_vertices)
 
-    @cached_property
+    @property
+    def centre(self) -> np.ndarray:
+        """(3,) metres: centre of the box around the body over sampled configurations, the paper's x_c (III-A)."""
+        return self._ball[0]
+
+    @property
     def radius(self) -> float:
         """Metres: radius around ``centre`` that holds the body in every configuration sampled."""
-        return float(np.linalg.norm(self._reference_vertices - self.centre, axis=1).max())
+        return self._ball[1]
 
     @property
     def face_count(self) -> int:

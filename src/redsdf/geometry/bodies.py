@@ -81,6 +81,13 @@ class Body:
         return trimesh.util.concatenate(list(self.parts))
 
 
+def bounding_ball(vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre (3,) of the bounding box of vertices (V, 3) metres, and the radius around it that holds them all:
+    the paper's x_c and characteristic size r (III-A)."""
+    centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+    return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
+
+
 def clean_part(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """Merge duplicated vertices (texture seams) and orient faces, so that a closed part is watertight."""
     mesh = trimesh.Trimesh(vertices=np.asarray(mesh.vertices, dtype=np.float64), faces=mesh.faces, process=True)

@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from redsdf.errors import InputError, MeshError
-from redsdf.geometry.bodies import Body
+from redsdf.geometry.bodies import Body, bounding_ball
 
 # SMPL's 23 body joints after the pelvis, in the order of its body_pose vector (SMPL paper, Fig. 2).
 SMPL_JOINTS = ("left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle", "right_ankle",
@@ -134,13 +134,18 @@ class SmplBody:
         return np.concatenate([self.vertices(q) for q in poses])
 
     @cached_property
-    def centre(self) -> np.ndarray:
-        v = self._reference_vertices
-        return (v.min(axis=0) + v.max(axis=0)) / 2
+    def _ball(self) -> tuple[np.ndarray, float]:
+        return bounding_ball(self._reference_vertices)
 
-    @cached_property
+    @property
+    def centre(self) -> np.ndarray:
+        """(3,) metres: centre of the box around the body over sampled configurations, the paper's x_c (III-A)."""
+        return self._ball[0]
+
+    @property
     def radius(self) -> float:
-        return float(np.linalg.norm(self._reference_vertices - self.centre, axis=1).max())
+        """Metres: radius around ``centre`` that holds the body in every configuration sampled."""
+        return self._ball[1]
 
     @cached_property
     def fingerprint(self) -> str:
