@@ -28,6 +28,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_exact.py
+	$(BIN)/python benchmarks/bench_generate.py --json runs/bench_generate.json
+	$(BIN)/python benchmarks/bench_control_step.py --json runs/bench_control_step.json
+	$(BIN)/python benchmarks/bench_mirror.py --json runs/bench_mirror.json
 
 clean:
 	rm -rf $(VENV) runs
