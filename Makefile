@@ -27,6 +27,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
+	mkdir -p runs
 	$(BIN)/python benchmarks/bench_exact.py
 	$(BIN)/python benchmarks/bench_generate.py --json runs/bench_generate.json
 	$(BIN)/python benchmarks/bench_control_step.py --json runs/bench_control_step.json
