@@ -191,3 +191,12 @@ def test_mirrored_field_reflects_points_and_gradients(tiago_self):
     d_direct, g_direct = tiago_self.exact((x * [1, -1, 1]).astype(np.float32).astype(np.float64), q)
     assert_close(d, d_direct, 1e-6, "distance")
     assert_close(g, g_direct * [1, -1, 1], 1e-5, "gradient (float32)")
+
+
+def test_range_fraction_narrows_the_configuration_space_around_the_reference(two_link_urdf):
+    body = ArticulatedBody(BodySpec(str(two_link_urdf), range_fraction=0.5))
+    assert_close(body.limits, [[-1.5, 1.5], [-1.55, 1.55]], 1e-12, "limits")
+    q, _ = sample_configurations(body, 20, seed=0)
+    assert (np.abs(q) <= [1.5, 1.55]).all()
+    with pytest.raises(InputError, match="elbow"):
+        body.check_q([0, 2.0])

@@ -80,6 +80,8 @@ def _add_urdf_options(parser: argparse.ArgumentParser) -> None:
                    "movable joint that moves geometry); the others stay at zero")
     g.add_argument("--hull-below", nargs="+", metavar="LINK", help="links whose subtree becomes one convex hull")
     g.add_argument("--up", choices=("y", "z"), help="y for models built y-up (turned to z-up)")
+    g.add_argument("--range-fraction", type=float, help="configuration space: this fraction of each joint's range "
+                   "either side of the reference pose (default 1: the URDF's limits)")
     g = parser.add_argument_group("generation at scale")
     g.add_argument("--configs", type=int, help="configurations")
     g.add_argument("--configs-per-shard", type=int, help="configurations per shard (the unit of resumption)")
@@ -92,7 +94,7 @@ def _articulated_body(args, urdf: str):
     from redsdf.geometry.articulated import load_articulated
 
     overrides = {"exclude": tuple(args.exclude or ()), "joints": tuple(args.joints) if args.joints else None,
-                 "hull_below": tuple(args.hull_below or ()), "up": args.up}
+                 "hull_below": tuple(args.hull_below or ()), "up": args.up, "range_fraction": args.range_fraction}
     return load_articulated(urdf, **overrides)
 
 

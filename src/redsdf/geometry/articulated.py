@@ -53,6 +53,10 @@ class ArticulatedBody:
         if not self.link_names:
             raise InputError(f"no link with geometry is left of {spec.urdf} after excluding {', '.join(spec.exclude)}")
         self.chain = full.restricted(list(self.link_names), self._configuration(spec, full))
+        if spec.range_fraction < 1:  # a smaller configuration space around the reference pose
+            reference = np.clip(0.0, self.chain.lower, self.chain.upper)
+            self.chain.lower = reference - spec.range_fraction * (reference - self.chain.lower)
+            self.chain.upper = reference + spec.range_fraction * (self.chain.upper - reference)
         self.links = tuple(Body(name, tuple(geometry[name])) for name in self.link_names)
         self._chain_index = np.array([self.chain.link_index[n] for n in self.link_names])
         self.name = spec.name or resolve_urdf(spec.urdf).stem

@@ -29,10 +29,14 @@ class BodySpec:
     joints: tuple[str, ...] | None = None  # the configuration q; None: every movable joint that moves geometry
     hull_below: tuple[str, ...] = ()  # links whose subtree becomes one convex hull, fixed to the link (hands)
     up: str = "z"  # "y" for models built y-up (example-robot-data's human): turned to z-up
+    range_fraction: float = 1.0  # the configuration space: this fraction of each joint's range on either side
+    # of the reference pose (zero clipped into the limits); 1 is the URDF's limits
 
     def __post_init__(self) -> None:
         if self.up not in ("y", "z"):
             raise ValueError(f"up must be 'y' or 'z', got '{self.up}'")
+        if not 0 < self.range_fraction <= 1:
+            raise ValueError(f"range_fraction must be in (0, 1], got {self.range_fraction}")
 
     def to_dict(self) -> dict:
         return asdict(self)
