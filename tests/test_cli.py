@@ -339,14 +339,14 @@ def test_train_again_with_the_same_settings_keeps_the_model(capsys, tmp_path, da
 def test_interrupted_train_resumes_to_the_uninterrupted_result(capsys, tmp_path, data):
     args = [*TRAIN_ARGS[:1], "3", *TRAIN_ARGS[2:]]  # 3 epochs
     assert run(capsys, "train", data, "--out", tmp_path / "straight", *args)[0] == 0
-    # --max-minutes 0 stops after the first epoch, as an interruption would.
+    # --max-minutes 0 stops after the first step, as an interruption would.
     code, _, err = run(capsys, "train", data, "--out", tmp_path / "resumed", *args, "--max-minutes", "0")
     assert code == 0, err
     assert len(json.loads((tmp_path / "resumed" / "training_log.json").read_text())) == 1
     code, _, err = run(capsys, "train", data, "--out", tmp_path / "resumed", *args)
     assert code == 0, f"resuming an interrupted training failed: {err}"
     log = json.loads((tmp_path / "resumed" / "training_log.json").read_text())
-    assert [e["epoch"] for e in log] == [1, 2, 3]
+    assert [e["epoch"] for e in log] == [1, 1, 2, 3]  # the first epoch in two parts
     straight, resumed = redsdf.load(tmp_path / "straight"), redsdf.load(tmp_path / "resumed")
     for name, value in straight.net.state_dict().items():
         diff = float((value - resumed.net.state_dict()[name]).abs().max()) if value.numel() else 0.0

@@ -42,15 +42,17 @@ def test_training_learns_a_sphere(sphere_data, sphere_body, tmp_path):
 def test_training_is_reproducible_and_resumes_exactly(sphere_data, tmp_path):
     straight = train(sphere_data, tmp_path / "straight", _config())
     again = train(sphere_data, tmp_path / "again", _config())
-    # Interrupted after its first epoch (max_minutes=0 stops at the first check), then run again.
+    # Stopped by its time budget after the first step (max_minutes=0), within the first epoch, then run again:
+    # it goes on from that step.
     train(sphere_data, tmp_path / "resumed", _config(max_minutes=0.0))
     first = json.loads((tmp_path / "resumed" / "training_log.json").read_text())
-    assert len(first) == 1
+    assert [(e["epoch"], e["steps"]) for e in first] == [(1, 1)]
     resumed = train(sphere_data, tmp_path / "resumed", _config())
     for name, value in straight.net.state_dict().items():
         assert torch.equal(value, again.net.state_dict()[name]), f"not reproducible: {name}"
         assert torch.equal(value, resumed.net.state_dict()[name]), f"resume differs: {name}"
-    assert len(json.loads((tmp_path / "resumed" / "training_log.json").read_text())) == 3
+    log = json.loads((tmp_path / "resumed" / "training_log.json").read_text())
+    assert [(e["epoch"], e["steps"]) for e in log] == [(1, 1), (1, 4), (2, 5), (3, 5)]
 
 
 def test_resume_refuses_other_settings(sphere_data, tmp_path):

@@ -84,7 +84,10 @@ def compare(source: str | os.PathLike | Body, out: str | os.PathLike, config: Co
         data = dataset_for(body, out / "data" / method, replace(config.data, augmentation=method),
                            None if isinstance(source, Body) else str(source))
         method_out = out / name
-        model = train(data, method_out, timed(train_config(name, config), data, config.minutes, method_out))
+        # The same wall-clock time for every method: the schedule is planned for a little more than the budget,
+        # so that the time stop, which holds to the step, ends every training rather than the plan.
+        planned = timed(train_config(name, config), data, config.minutes * 1.25, method_out)
+        model = train(data, method_out, replace(planned, max_minutes=config.minutes))
         reports[name] = evaluate(model, body, config=config.eval)
         record_evaluation(model, method_out, reports[name])
         method_pictures(model, body, method_out / "pictures", config)

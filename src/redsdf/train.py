@@ -58,7 +58,7 @@ class TrainConfig:
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)  # by configuration, or by surface point (III-A)
     seed: int = 0
     threads: int | None = None  # torch threads; None leaves torch's default
-    max_minutes: float | None = None  # stop after this wall-clock time (checked after each epoch)
+    max_minutes: float | None = None  # stop after this wall-clock time (checked after every step)
     progress: bool = True
     method: str = "redsdf"  # which network and loss: redsdf (the paper), deepsdf or ecomann (its baselines)
     model: ReDSDFConfig | DeepSDFConfig | ECoMaNNConfig = field(default_factory=ReDSDFConfig)
@@ -221,26 +221,28 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
     bar = _progress(replace(config, progress=config.progress and writer), total=config.epochs * steps,
                     initial=state["epoch"] * steps)
     while state["epoch"] < config.epochs and state["since_best"] < config.patience:
-        epoch = state["epoch"]
-        train_terms = _train_epoch(step_net, dataset, split.train, config, loss_config, steps, epoch, optimiser,
-                                   scheduler, bar, part=(rank, world))
+        epoch, first = state["epoch"], state.get("step", 0)
+        train_terms, last = _train_epoch(step_net, dataset, split.train, config, loss_config, steps, epoch,
+                                         optimiser, scheduler, bar, part=(rank, world), first_step=first,
+                                         out_of_time=lambda: _out_of_time(config, time.monotonic() - started, world))
+        finished = last == steps  # else the time budget ran out within the epoch, after step ``last``
         net.eval()
         val_terms = _evaluate_loss(net, val_batch, method, loss_config)
         net.train()
-        state["epoch"] = epoch + 1
+        state["epoch"], state["step"] = (epoch + 1, 0) if finished else (epoch, last)
         state["seconds"] = time.monotonic() - started
-        state["log"].append({"epoch": epoch + 1, "seconds": round(state["seconds"], 2),
+        state["log"].append({"epoch": epoch + 1, "steps": last - first, "seconds": round(state["seconds"], 2),
                              "lr": scheduler.get_last_lr()[0], "train": train_terms, "val": val_terms})
         if val_terms["total"] < state["best"]:
             state.update(best=val_terms["total"], best_epoch=epoch + 1, since_best=0)
             if writer:
                 checkpoint.save(model, out, extra=_training_record(dataset, split, config, state))
-        else:
+        elif finished:
             state["since_best"] += 1
         if writer:
             resume.save(net, optimiser, scheduler, state)
         bar.set_postfix(loss=f"{train_terms['total']:.2e}", val_mae_mm=f"{val_terms['mae'] * 1e3:.2f}")
-        if _out_of_time(config, state["seconds"], world):
+        if not finished or _out_of_time(config, state["seconds"], world):
             break
     bar.close()
     if writer:
@@ -266,11 +268,15 @@ def bind_loss(loss_config, net):
 
 
 def _train_epoch(net, dataset: Dataset, train_rows: np.ndarray, config: TrainConfig, loss_config, steps: int,
-                 epoch: int, optimiser, scheduler, bar, part: tuple[int, int] = (0, 1)) -> dict[str, float]:
+                 epoch: int, optimiser, scheduler, bar, part: tuple[int, int] = (0, 1), first_step: int = 0,
+                 out_of_time: Callable[[], bool] = lambda: False) -> tuple[dict[str, float], int]:
+    """Steps ``first_step`` to ``steps`` of an epoch; stops early, after any step, once ``out_of_time()``.
+    Returns the mean of each loss term over the steps taken, and the step it ended at (``steps`` if finished)."""
     # The order depends on (seed, epoch) only, so a resumed run sees the same batches as an uninterrupted one.
     order = np.random.default_rng([config.seed, epoch]).permutation(len(train_rows))
     sums: dict[str, float] = {}
-    for step in range(steps):
+    taken, step = 0, first_step
+    for step in range(first_step, steps):
         start = (step * config.batch_size) % len(order)
         picked = np.sort(train_rows[order[start:start + config.batch_size]])
         picked = picked[part[0]::part[1]]  # this process's share of the batch (all of it without DDP)
@@ -282,11 +288,14 @@ def _train_epoch(net, dataset: Dataset, train_rows: np.ndarray, config: TrainCon
         optimiser.step()
         scheduler.step()
         for k, v in terms.items():
-            sums[k] = sums.get(k, 0.0) + float(v.detach()) / steps
+            sums[k] = sums.get(k, 0.0) + float(v.detach())
+        taken += 1
         bar.update(1)
         if step % 20 == 0:
             bar.set_postfix(loss=f"{float(terms['total'].detach()):.2e}")
-    return sums
+        if config.max_minutes is not None and out_of_time() and step + 1 < steps:  # the budget holds to the step
+            return {k: v / taken for k, v in sums.items()}, step + 1
+    return {k: v / max(taken, 1) for k, v in sums.items()}, steps
 
 
 def _training_record(dataset: Dataset, split, config: TrainConfig, state: dict) -> dict:
