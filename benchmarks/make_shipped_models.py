@@ -1,0 +1,58 @@
+"""How the shipped articulated models were made: data, training on a time budget, held-out evaluation.
+
+    python benchmarks/make_shipped_models.py data tiago-self OUT --configs 800 --points 6000
+    python benchmarks/make_shipped_models.py train tiago-self OUT --minutes 80
+    python benchmarks/make_shipped_models.py data human OUT --range-fraction 0.4 --configs 2000 --points 3000
+    python benchmarks/make_shipped_models.py train human OUT --range-fraction 0.4 --minutes 45
+
+The same as `redsdf data urdf` + `redsdf train` + `redsdf eval --configs 200`, with the settings written here:
+a 256-wide network (5 layers), 500 steps of 4096 rows per epoch, no early stopping, one torch thread, epochs
+planned to fit the minutes on this machine; then 200 held-out configurations (seed [0, 1000003], never a
+training seed) evaluated against exact ground truth, the report kept in OUT (eval.json, eval.md, model.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from redsdf.dataset import Dataset
+from redsdf.evaluate import EvalConfig, evaluate_configurations
+from redsdf.fit import record_evaluation, timed
+from redsdf.generate import ArticulatedDataConfig, build_articulated, human_data_config
+from redsdf.geometry.articulated import load_articulated, sample_configurations
+from redsdf.model.redsdf import ReDSDFConfig
+from redsdf.train import TrainConfig, train
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("stage", choices=("data", "train"))
+    parser.add_argument("body", help="preset: tiago-self or human")
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--configs", type=int, default=800)
+    parser.add_argument("--points", type=int, default=6000, help="surface points per configuration")
+    parser.add_argument("--range-fraction", type=float, default=1.0)
+    parser.add_argument("--minutes", type=float, default=60.0, help="training budget")
+    args = parser.parse_args()
+    body = load_articulated(args.body, range_fraction=args.range_fraction)
+    if args.stage == "data":
+        make = human_data_config if args.body == "human" else ArticulatedDataConfig
+        start = time.time()
+        build_articulated(body, args.out / "data", make(configs=args.configs, surface_points=args.points), workers=2)
+        (args.out / "data" / "generation_seconds.txt").write_text(f"{time.time() - start:.1f}\n")
+        return
+    dataset = Dataset(args.out / "data")
+    config = TrainConfig(steps_per_epoch=500, batch_size=4096, val_rows=50_000, patience=10**6, threads=1,
+                         model=ReDSDFConfig(hidden=256))
+    model = train(dataset, args.out, timed(config, dataset, args.minutes, args.out))
+    held_out, _ = sample_configurations(body, 200, seed=[0, 1_000_003])
+    report = evaluate_configurations(model, body, held_out, EvalConfig(chamfer_resolution=0), progress=True)
+    record_evaluation(model, args.out, report)
+    print(json.dumps({k: report[k] for k in ("near", "mid", "far", "configurations")}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
