@@ -23,3 +23,21 @@ def test_shipped_model_matches_its_report(name):
     assert report["near"]["mae_mm"] < 1.3 * recorded["near"]["mae_mm"], (report["near"], recorded["near"])
     assert report["far"]["relative_error"] < 1.3 * recorded["far"]["relative_error"] + 1e-3
     assert report["near"]["sign_accuracy"] > recorded["near"]["sign_accuracy"] - 0.05
+
+
+@pytest.mark.parametrize("name", ["tiago-self", "human-urdf"])
+def test_shipped_articulated_model_matches_its_report(name):
+    from redsdf.evaluate import evaluate_configurations
+    from redsdf.geometry.articulated import body_from_spec, sample_configurations
+
+    model = redsdf.load(name)
+    meta = json.loads((PRETRAINED / name / "model.json").read_text())
+    body = body_from_spec(meta["body"]["spec"])
+    assert body.fingerprint == meta["body"]["fingerprint"] and model.joint_names == body.joint_names
+    configs, _ = sample_configurations(body, 6, seed=[5, 1_000_003])  # held out, and not the report's
+    report = evaluate_configurations(model, body, configs, EvalConfig(near_points=6000, mid_points=1500,
+                                                                      far_points=1500, chamfer_resolution=0, seed=3))
+    recorded = meta["evaluation"]
+    # Six fresh configurations against the report's 200: within 50 % of its figures.
+    assert report["near"]["mae_mm"] < 1.5 * recorded["near"]["mae_mm"], (report["near"], recorded["near"])
+    assert report["far"]["relative_error"] < 1.5 * recorded["far"]["relative_error"] + 1e-3

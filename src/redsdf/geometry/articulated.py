@@ -147,11 +147,16 @@ class ArticulatedBody:
 
     @cached_property
     def fingerprint(self) -> str:
-        """sha256 of the link geometry, the chain's joints and the spec: tells bodies apart in checkpoints."""
-        digest = hashlib.sha256(json.dumps(self.spec.to_dict(), sort_keys=True).encode())
+        """sha256 of what the field depends on: the links' geometry, the joints (placement, axes, which are in q,
+        their limits) and the base frame. Tells bodies apart in checkpoints."""
+        digest = hashlib.sha256(json.dumps([self.link_names, self.joint_names]).encode())
         for link in self.links:
             digest.update(link.fingerprint.encode())
         digest.update(np.round(self.limits, 6).tobytes())
+        digest.update(np.round(self.base, 6).tobytes())
+        for name in sorted(self.chain.joints):  # where each joint sits and turns
+            joint = self.chain.joints[name]
+            digest.update(np.round(np.concatenate([joint.origin.ravel(), joint.axis]), 6).tobytes())
         return digest.hexdigest()[:16]
 
     def describe(self) -> dict:
