@@ -82,6 +82,10 @@ class Chain:
                 skew = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
                 generators[k, 0, :3, :3], generators[k, 1, :3, :3] = skew, skew @ skew
         self._generators = torch.from_numpy(generators)
+        moving = [k for k, j in enumerate(self._joint_of) if j is not None and j.type in MOVABLE]
+        self._moving = (torch.tensor(moving, dtype=torch.long), [self._joint_of[k].name for k in moving])
+        self._prismatic = torch.tensor([self._joint_of[k].type == "prismatic" for k in moving],
+                                       dtype=torch.float64)[:, None, None]
 
     @property
     def dof(self) -> int:
@@ -126,28 +130,31 @@ class Chain:
         """
         return self._forward(q)[0]
 
-    def _forward(self, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, tuple[torch.Tensor, torch.Tensor]]]:
-        """Link poses and, per movable joint, its axis (B, 3) and origin (B, 3) in the root frame."""
+    def _forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Link poses (B, L, 4, 4) and, per movable joint (``self._moving``), its axis (B, K, 3) and origin
+        (B, K, 3) in the root frame. Every joint's motion is built in one batched step; the walk down the tree
+        is then one matrix product per link."""
+        dtype = q.dtype
+        moving, names = self._moving
         values = self._values(q)
-        origins = self._origins.to(q.dtype)
-        axes = self._axes.to(q.dtype)
-        generators = self._generators.to(q.dtype)
-        eye = torch.eye(4, dtype=q.dtype, device=q.device)
+        value = torch.stack([values[n] for n in names] or [q.new_zeros(q.shape[0])], dim=1)[:, :len(names), None,
+                                                                                           None]  # (B, K, 1, 1)
+        prismatic = self._prismatic.to(dtype)
+        generators = self._generators[moving].to(dtype)
+        eye = torch.eye(4, dtype=dtype, device=q.device)
+        motion = (eye + (prismatic * value + (1 - prismatic) * torch.sin(value)) * generators[:, 0]
+                  + (1 - prismatic) * (1 - torch.cos(value)) * generators[:, 1])
+        local = self._origins.to(dtype).expand(q.shape[0], -1, 4, 4).clone()
+        if names:
+            local[:, moving] = local[:, moving] @ motion
         poses = [eye.expand(q.shape[0], 4, 4)]
-        joint_frames = {}
         for k in range(1, len(self.link_names)):
-            joint = self._joint_of[k]
-            frame = poses[self._parent[k]] @ origins[k]
-            if joint.type in MOVABLE:
-                value = values[joint.name][:, None, None]
-                if joint.type == "prismatic":
-                    motion = eye + value * generators[k, 0]
-                else:
-                    motion = eye + torch.sin(value) * generators[k, 0] + (1 - torch.cos(value)) * generators[k, 1]
-                joint_frames[joint.name] = (frame[:, :3, :3] @ axes[k], frame[:, :3, 3])
-                frame = frame @ motion
-            poses.append(frame)
-        return torch.stack(poses, dim=1), joint_frames
+            poses.append(poses[self._parent[k]] @ local[:, k])
+        poses = torch.stack(poses, dim=1)
+        # A joint's axis is fixed by its own motion, and a revolute joint's origin is its child's: both can be
+        # read from the child's pose (a prismatic joint's origin is never used).
+        axes = (poses[:, moving, :3, :3] @ self._axes[moving].to(dtype).unsqueeze(-1)).squeeze(-1)
+        return poses, axes, poses[:, moving, :3, 3]
 
     def point_jacobian(self, q: torch.Tensor, links: np.ndarray, points: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -160,37 +167,36 @@ class Chain:
         Returns:
             positions (P, 3) metres in the root frame and Jacobians (P, 3, dof): d position / d q.
         """
-        poses, frames = self._forward(q)
+        poses, joint_axes, joint_origins = self._forward(q)
         poses = poses[0]
         rotation, translation = poses[links, :3, :3], poses[links, :3, 3]
         positions = (rotation @ points.unsqueeze(-1)).squeeze(-1) + translation
-        columns = self._jacobian_columns(links)
-        names = [name for name, _, _ in columns]
-        axis = torch.stack([frames[n][0][0] for n in names])  # (C, 3) world axes
-        origin = torch.stack([frames[n][1][0] for n in names])  # (C, 3)
-        mask = torch.stack([m for _, m, _ in columns], dim=1).to(q.dtype)  # (P, C): which points each moves
-        factor = torch.tensor([f for _, _, f in columns], dtype=q.dtype)
-        prismatic = torch.tensor([self.joints[n].type == "prismatic" for n in names])
+        masks, factors, joints, columns, prismatic = self._jacobian_columns(links)
+        axis, origin = joint_axes[0, joints], joint_origins[0, joints]  # (C, 3) each
         lever = positions.unsqueeze(1) - origin.unsqueeze(0)  # (P, C, 3)
         velocity = torch.where(prismatic[None, :, None], axis.expand_as(lever),
                                torch.cross(axis.expand_as(lever), lever, dim=2))
-        velocity = velocity * (mask * factor).unsqueeze(2)  # (P, C, 3)
+        velocity = velocity * (masks.to(q.dtype) * factors.to(q.dtype)).unsqueeze(2)  # (P, C, 3)
         jacobian = torch.zeros(len(links), self.dof, 3, dtype=q.dtype, device=q.device)
-        jacobian.index_add_(1, self._jacobian_columns(links, index=True), velocity)
+        jacobian.index_add_(1, columns, velocity)
         return positions, jacobian.transpose(1, 2)
 
-    def _jacobian_columns(self, links: np.ndarray, index: bool = False):
-        """(driven joint, (P,) bool mask of the points it moves, multiplier) per joint moved by q, or with
-        ``index`` the (C,) column of q behind each; cached per set of links, as a controller asks every step."""
+    def _jacobian_columns(self, links: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """For every joint moved by q (a configuration joint or one of its mimics): (P, C) bool masks of the points
+        it moves, (C,) multipliers, (C,) index among the movable joints, (C,) column of q, (C,) bool prismatic.
+        Cached per set of links, as a controller asks for the same points every step."""
         key = links.tobytes()
         cache = self.__dict__.setdefault("_columns_cache", {})
         if key not in cache:
             ancestors = self._ancestor_joints()
+            position = {name: k for k, name in enumerate(self._moving[1])}
             pairs = [(column, driven, factor) for column, name in enumerate(self.joint_names)
                      for driven, factor in self._driven_by(name)]
-            cache[key] = ([(d, torch.from_numpy(ancestors[d][links]), f) for _, d, f in pairs],
-                          torch.tensor([c for c, _, _ in pairs]))
-        return cache[key][1] if index else cache[key][0]
+            cache[key] = (torch.from_numpy(np.stack([ancestors[d][links] for _, d, _ in pairs], axis=1)),
+                          torch.tensor([f for _, _, f in pairs]), torch.tensor([position[d] for _, d, _ in pairs]),
+                          torch.tensor([c for c, _, _ in pairs]),
+                          torch.tensor([self.joints[d].type == "prismatic" for _, d, _ in pairs]))
+        return cache[key]
 
     def _driven_by(self, name: str) -> list[tuple[str, float]]:
         """Joints moved by configuration joint ``name``: itself, and its mimics with their multipliers."""
