@@ -4,6 +4,9 @@
     python benchmarks/make_shipped_models.py train tiago-self OUT --minutes 80
     python benchmarks/make_shipped_models.py data human OUT --range-fraction 0.4 --configs 2000 --points 3000
     python benchmarks/make_shipped_models.py train human OUT --range-fraction 0.4 --minutes 45
+    # then a second run of each from the first one's weights, data in OUT2/data (a link to OUT/data):
+    python benchmarks/make_shipped_models.py train tiago-self OUT2 --init OUT --lr 3e-4 --minutes 30
+    python benchmarks/make_shipped_models.py train human OUT2 --range-fraction 0.4 --init OUT --lr 3e-4 --minutes 30
 
 The same as `redsdf data urdf` + `redsdf train` + `redsdf eval --configs 200`, with the settings written here:
 a 256-wide network (5 layers), 500 steps of 4096 rows per epoch, no early stopping, one torch thread, epochs
@@ -36,6 +39,8 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=6000, help="surface points per configuration")
     parser.add_argument("--range-fraction", type=float, default=1.0)
     parser.add_argument("--minutes", type=float, default=60.0, help="training budget")
+    parser.add_argument("--init", help="start from this model's weights (a second, fine-tuning run)")
+    parser.add_argument("--lr", type=float, default=1e-3)
     args = parser.parse_args()
     body = load_articulated(args.body, range_fraction=args.range_fraction)
     if args.stage == "data":
@@ -46,7 +51,7 @@ def main() -> None:
         return
     dataset = Dataset(args.out / "data")
     config = TrainConfig(steps_per_epoch=500, batch_size=4096, val_rows=50_000, patience=10**6, threads=1,
-                         model=ReDSDFConfig(hidden=256))
+                         model=ReDSDFConfig(hidden=256), lr=args.lr, init=args.init)
     model = train(dataset, args.out, timed(config, dataset, args.minutes, args.out))
     held_out, _ = sample_configurations(body, 200, seed=[0, 1_000_003])
     report = evaluate_configurations(model, body, held_out, EvalConfig(chamfer_resolution=0), progress=True)

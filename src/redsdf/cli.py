@@ -27,6 +27,7 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--threads", type=int, help="torch threads")
     g.add_argument("--seed", type=int)
     g.add_argument("--max-minutes", type=float, help="stop training after this wall-clock time")
+    g.add_argument("--init", metavar="MODEL", help="start from this model's weights (fine-tuning)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -34,7 +35,7 @@ def _train_config(args, base):
     """``base`` (a TrainConfig) with the training options the user gave."""
     fields = {"epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch, "batch_size": args.batch_size,
               "lr": args.lr, "patience": args.patience, "threads": args.threads, "seed": args.seed,
-              "max_minutes": args.max_minutes}
+              "max_minutes": args.max_minutes, "init": args.init}
     config = replace(base, **{k: v for k, v in fields.items() if v is not None}, progress=not args.quiet)
     model = {k: v for k, v in {"hidden": args.hidden, "layers": args.layers}.items() if v is not None}
     loss = {k: v for k, v in {"normal_weight": args.normal_weight, "gamma": args.gamma}.items() if v is not None}

@@ -60,6 +60,7 @@ class TrainConfig:
     threads: int | None = None  # torch threads; None leaves torch's default
     max_minutes: float | None = None  # stop after this wall-clock time (checked after every step)
     progress: bool = True
+    init: str | None = None  # start from this checkpoint's weights (fine-tuning); same architecture and body
     method: str = "redsdf"  # which network and loss: redsdf (the paper), deepsdf or ecomann (its baselines)
     model: ReDSDFConfig | DeepSDFConfig | ECoMaNNConfig = field(default_factory=ReDSDFConfig)
     loss: LossConfig | DeepSDFLossConfig | ECoMaNNLossConfig = field(default_factory=LossConfig)
@@ -160,6 +161,19 @@ class _Resume:
         return state
 
 
+def _initialise(model: LearnedField, source: str) -> None:
+    """Copy the weights of checkpoint ``source`` into ``model``; CheckpointError unless they fit."""
+    from redsdf.errors import CheckpointError
+
+    start = checkpoint.load(source)
+    if start.net.config != model.net.config or start.dof != model.dof:
+        raise CheckpointError(f"--init {source}: its network ({type(start.net).__name__}, {start.net.config}, "
+                              f"{start.dof} joints) is not the one being trained")
+    if start.metadata.get("body", {}).get("fingerprint") != model.metadata["body"].get("fingerprint"):
+        raise CheckpointError(f"--init {source} models body '{start.body_name}', not '{model.body_name}'")
+    model.net.load_state_dict(start.net.state_dict())
+
+
 def _distributed() -> tuple[int, int]:
     """(rank, world size); joins the process group when started by torchrun with more than one process."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -194,6 +208,8 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
     val_batch = batch_tensors(dataset.take(val_rows), dataset.configs)
 
     model = new_model(dataset, config.model)
+    if config.init:
+        _initialise(model, config.init)
     net = model.net.train()
     if world > 1:
         # The double backward of the normal terms leaves some gradients transposed; DDP copies them, correctly.
