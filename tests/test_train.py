@@ -68,3 +68,17 @@ def test_checkpoint_records_data_hash_and_split(sphere_data, tmp_path):
     assert record["train_rows"] + record["val_rows"] + record["test_rows"] == len(sphere_data)
     assert model.metadata["body"]["name"] == "sphere"
     np.testing.assert_allclose(model.centre, np.zeros(3), atol=1e-6)
+
+
+def test_init_starts_from_a_checkpoint_and_refuses_another_architecture(sphere_data, tmp_path):
+    from redsdf.errors import CheckpointError
+    from redsdf.model.redsdf import ReDSDFConfig
+
+    first = train(sphere_data, tmp_path / "first", _config(epochs=1))
+    # With a zero learning rate the second run keeps exactly the weights it started from.
+    second = train(sphere_data, tmp_path / "second", _config(epochs=1, lr=0.0, init=str(tmp_path / "first")))
+    for name, value in first.net.state_dict().items():
+        assert torch.equal(value, second.net.state_dict()[name]), name
+    with pytest.raises(CheckpointError, match="is not the one being trained"):
+        train(sphere_data, tmp_path / "third", _config(epochs=1, init=str(tmp_path / "first"),
+                                                       model=ReDSDFConfig(hidden=16, layers=3)))
