@@ -183,7 +183,6 @@ def _held_out(args, model, body):
 
     if args.test_split:
         from redsdf.dataset import Dataset
-        from redsdf.train import TrainConfig
 
         record = model.metadata.get("training", {})
         dataset = Dataset(record["data_path"])

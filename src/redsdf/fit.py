@@ -14,6 +14,7 @@ from redsdf.atomic import write_text
 from redsdf.dataset import Dataset, SurfaceDataConfig, build_static
 from redsdf.errors import CheckpointError, DatasetError
 from redsdf.evaluate import EvalConfig, evaluate, evaluate_configurations, write_report
+from redsdf.generate import ArticulatedDataConfig
 from redsdf.geometry.bodies import Body, load_body
 from redsdf.model import checkpoint
 from redsdf.model.field import LearnedField
@@ -173,7 +174,7 @@ def check_body(model: LearnedField, body: Body, force: bool = False) -> None:
 class ArticulatedFitConfig:
     """``fit`` for an articulated body: per-configuration data, training, held-out evaluation, pictures."""
 
-    data: "ArticulatedDataConfig" = None  # type: ignore[assignment]  # filled in __post_init__
+    data: ArticulatedDataConfig = field(default_factory=ArticulatedDataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     eval_configs: int = 200  # held-out configurations, drawn with another seed than the data's
@@ -182,17 +183,9 @@ class ArticulatedFitConfig:
     picture_resolution: int = 200
     mesh_resolution: int = 96
 
-    def __post_init__(self) -> None:
-        from redsdf.generate import ArticulatedDataConfig
-
-        if self.data is None:
-            self.data = ArticulatedDataConfig()
-
 
 def articulated_budget(name: str) -> ArticulatedFitConfig:
     """The budgets of ``budget`` for articulated bodies: configurations, points per configuration and time."""
-    from redsdf.generate import ArticulatedDataConfig
-
     small_eval = EvalConfig(near_points=2_000, mid_points=1_000, far_points=1_000, chamfer_resolution=0)
     presets = {
         "tiny": ArticulatedFitConfig(ArticulatedDataConfig(configs=4, surface_points=1_000, configs_per_shard=2),

@@ -49,16 +49,15 @@ def _inside_other_parts(body: Body, points: np.ndarray, tolerance: float = 1e-6)
 _CONTACT = 1e-4  # metres: a link's surface points closer than this to another link count as in contact
 
 
-def sample_posed(body, q: np.ndarray, count: int, seed=0) -> tuple[np.ndarray, np.ndarray]:
+def sample_posed(body, q: np.ndarray, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Points and normals from the triangles of an articulated body in configuration q: link by link for a URDF
     body (sample_dense_posed), from its posed mesh for a SMPL one (the paper's human route)."""
     if hasattr(body, "links"):
         return sample_dense_posed(body, q, count, seed)
-    return sample_dense(body.posed(q), count, seed=seed if isinstance(seed, int) else int(
-        np.random.default_rng(seed).integers(2**31)))
+    return sample_dense(body.posed(q), count, seed=seed)
 
 
-def sample_dense_posed(body, q: np.ndarray, count: int, seed=0) -> tuple[np.ndarray, np.ndarray]:
+def sample_dense_posed(body, q: np.ndarray, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """``sample_dense`` for an articulated body in configuration q (dof,): points uniform by area with their
     triangles' normals, minus those inside other links: (M, 3) metres and (M, 3) unit normals, M <= count.
 

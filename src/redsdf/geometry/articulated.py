@@ -12,7 +12,7 @@ import torch
 import trimesh
 
 from redsdf.errors import InputError
-from redsdf.geometry.bodies import Body, bounding_ball
+from redsdf.geometry.bodies import Body, Reach
 from redsdf.geometry.exact import ExactDistance
 from redsdf.geometry.kinematics import MOVABLE, Chain
 from redsdf.geometry.urdf import BodySpec, match_names, parse_urdf, resolve_urdf, spec_for
@@ -24,7 +24,7 @@ COLLISION_DEPTH = 0.002  # metres
 _COLLISION_POINTS_PER_M2 = 4000  # surface points per square metre of each link tested against the others
 
 
-class ArticulatedBody:
+class ArticulatedBody(Reach):
     """A robot or a human as link meshes on a kinematic chain; q holds the values of ``joint_names``.
 
     Built from a BodySpec: the URDF's links minus the excluded subtrees, with the subtrees in
@@ -126,20 +126,6 @@ class ArticulatedBody:
         poses = self.link_poses(q)
         return np.concatenate([(poses[:, k, :3, :3] @ v.T).transpose(0, 2, 1).reshape(-1, 3)
                                + np.repeat(poses[:, k, :3, 3], len(v), axis=0) for k, v in enumerate(local)])
-
-    @cached_property
-    def _ball(self) -> tuple[np.ndarray, float]:
-        return bounding_ball(self._reference_vertices)
-
-    @property
-    def centre(self) -> np.ndarray:
-        """(3,) metres: centre of the box around the body over sampled configurations, the paper's x_c (III-A)."""
-        return self._ball[0]
-
-    @property
-    def radius(self) -> float:
-        """Metres: radius around ``centre`` that holds the body in every configuration sampled."""
-        return self._ball[1]
 
     @property
     def face_count(self) -> int:

@@ -7,6 +7,7 @@ import importlib.metadata
 import logging
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +87,25 @@ def bounding_ball(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     the paper's x_c and characteristic size r (III-A)."""
     centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
     return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
+
+
+class Reach:
+    """``centre`` and ``radius`` of a body that moves: the bounding ball of its ``_reference_vertices`` (V, 3),
+    its vertices over sampled configurations, which the subclass provides."""
+
+    @cached_property
+    def _ball(self) -> tuple[np.ndarray, float]:
+        return bounding_ball(self._reference_vertices)
+
+    @property
+    def centre(self) -> np.ndarray:
+        """(3,) metres: centre of the box around the body over sampled configurations, the paper's x_c (III-A)."""
+        return self._ball[0]
+
+    @property
+    def radius(self) -> float:
+        """Metres: radius around ``centre`` that holds the body in every configuration sampled."""
+        return self._ball[1]
 
 
 def clean_part(mesh: trimesh.Trimesh) -> trimesh.Trimesh:

@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from redsdf.errors import InputError, MeshError
-from redsdf.geometry.bodies import Body, bounding_ball
+from redsdf.geometry.bodies import Body, Reach
 
 # SMPL's 23 body joints after the pelvis, in the order of its body_pose vector (SMPL paper, Fig. 2).
 SMPL_JOINTS = ("left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle", "right_ankle",
@@ -56,7 +56,7 @@ def smpl_model_file(model_dir: str | Path, gender: str = "neutral") -> Path:
     raise InputError(f"no SMPL model file: looked for {' and '.join(str(c) for c in candidates)} ({_GET_FILES})")
 
 
-class SmplBody:
+class SmplBody(Reach):
     """A SMPL human in body pose q (69,) radians, z-up, metres: the posed mesh as one closed part."""
 
     def __init__(self, spec: SmplSpec):
@@ -132,20 +132,6 @@ class SmplBody:
         poses = rng.uniform(-self.spec.pose_range, self.spec.pose_range, size=(16, self.dof))
         poses[0] = 0
         return np.concatenate([self.vertices(q) for q in poses])
-
-    @cached_property
-    def _ball(self) -> tuple[np.ndarray, float]:
-        return bounding_ball(self._reference_vertices)
-
-    @property
-    def centre(self) -> np.ndarray:
-        """(3,) metres: centre of the box around the body over sampled configurations, the paper's x_c (III-A)."""
-        return self._ball[0]
-
-    @property
-    def radius(self) -> float:
-        """Metres: radius around ``centre`` that holds the body in every configuration sampled."""
-        return self._ball[1]
 
     @cached_property
     def fingerprint(self) -> str:

@@ -41,8 +41,8 @@ class SphereField(Field):
     def world_centres(self, q) -> torch.Tensor:
         """(S, 3) float32 sphere centres in the base frame for one configuration q (dof,) of the body."""
         q = torch.as_tensor(np.asarray(q, dtype=np.float64).reshape(-1)[self._columns]).reshape(1, -1)
-        centres, _ = self.chain.point_jacobian(q, self.links, self.centres)
-        return (centres @ self.base[:3, :3].T + self.base[:3, 3]).float()
+        poses = self.base @ self.chain.forward(q)[0, self.links]  # (S, 4, 4); no Jacobians: obstacles only
+        return ((poses[:, :3, :3] @ self.centres.unsqueeze(-1)).squeeze(-1) + poses[:, :3, 3]).float()
 
     def _query(self, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if len(x) == 0:
