@@ -20,18 +20,7 @@ import torch
 import redsdf
 from redsdf.evaluate import EvalConfig, evaluate_configurations, format_report
 from redsdf.geometry.articulated import load_articulated, sample_configurations
-from redsdf.model.field import Field, MirroredField
-
-
-class ExactField(Field):
-    """The exact distance to an articulated body through the Field contract (float32 in, as the models get)."""
-
-    def __init__(self, body):
-        self.body, self.body_name, self.joint_names = body, body.name, body.joint_names
-
-    def _query(self, x, q):
-        d, g = self.body.exact(x.numpy().astype(np.float64), q[0].double().numpy())
-        return torch.from_numpy(d), torch.from_numpy(g)
+from redsdf.model.field import ExactField, MirroredField
 
 
 def main() -> None:

@@ -175,19 +175,12 @@ def test_bad_input_errors(tmp_path, two_link_urdf, tiago):
 
 def test_mirrored_field_reflects_points_and_gradients(tiago_self):
     """MirroredField on the exact field of body + left arm is the exact field of its mirror image."""
-    from redsdf.model.field import Field, MirroredField
-
-    class Exact(Field):
-        body_name, joint_names = "tiago-self", tiago_self.joint_names
-
-        def _query(self, x, q):
-            d, g = tiago_self.exact(x.numpy().astype(np.float64), q[0].numpy().astype(np.float64))
-            return torch.from_numpy(d), torch.from_numpy(g)
+    from redsdf.model.field import ExactField, MirroredField
 
     rng = np.random.default_rng(6)
     q = rng.uniform(tiago_self.chain.lower, tiago_self.chain.upper)
     x = tiago_self.centre + rng.uniform(-0.6, 0.6, size=(500, 3))
-    d, g = MirroredField(Exact()).distance(x, q)
+    d, g = MirroredField(ExactField(tiago_self)).distance(x, q)
     d_direct, g_direct = tiago_self.exact((x * [1, -1, 1]).astype(np.float32).astype(np.float64), q)
     assert_close(d, d_direct, 1e-6, "distance")
     assert_close(g, g_direct * [1, -1, 1], 1e-5, "gradient (float32)")

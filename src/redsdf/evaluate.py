@@ -31,21 +31,6 @@ class EvalConfig:
         return asdict(self)
 
 
-class ExactField(Field):
-    """The ground truth of a static body, through the Field contract."""
-
-    def __init__(self, body: Body):
-        self.body_name = body.name
-        self.joint_names = body.joint_names
-        self._exact = ExactDistance(body)
-
-    def _query(self, x, q):
-        import torch
-
-        d, g = self._exact(x.numpy())
-        return torch.from_numpy(d), torch.from_numpy(g)
-
-
 def query_points(body: Body, config: EvalConfig) -> np.ndarray:
     """(N, 3) metres: points near the surface, at mid range, and uniformly in the far ball."""
     from redsdf.surface import sample_dense

@@ -11,8 +11,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from redsdf.dataset import Dataset, DatasetWriter, make_rows
-from redsdf.errors import DatasetError, InputError
+from redsdf.errors import DatasetError
 from redsdf.geometry.articulated import ArticulatedBody, body_from_spec, sample_configurations
+from redsdf.parallel import map_unordered
 from redsdf.surface import sample_posed
 
 # The authors' levels (metres; field notes): TIAGo's are the static ones without +1 mm, the human's are denser
@@ -136,10 +137,8 @@ def build_articulated(body: ArticulatedBody, out: str | os.PathLike, config: Art
     pending = [k for k in range(config.shards) if k not in writer.done_shards]
     spec, values = body.spec.to_dict(), asdict(config)
     bar = _progress(progress, total=config.configs, initial=config.configs - sum(config.shard_size(k) for k in pending))
-    if ray_address:
-        results = _ray_shards(ray_address, spec, values, pending)
-    else:
-        results = _local_shards(workers or os.cpu_count() or 1, spec, values, pending)
+    results = map_unordered(make_shard, [(spec, values, index) for index in pending],
+                            workers=workers or os.cpu_count() or 1, ray_address=ray_address)
     for index, rows, configs, record in results:
         writer.add_shard(index, rows, configs=configs.tolist(), sampling=record)
         bar.update(len(configs))
@@ -147,46 +146,6 @@ def build_articulated(body: ArticulatedBody, out: str | os.PathLike, config: Art
     shards = sorted(writer.meta["shards"], key=lambda s: s["index"])
     configs = np.concatenate([np.asarray(s["configs"], dtype=np.float64).reshape(-1, body.dof) for s in shards])
     return writer.finish(configs)
-
-
-def _local_shards(workers: int, spec: dict, values: dict, pending: list[int]):
-    """(index, rows, configs, record) per pending shard, from ``workers`` processes (in this one for 1)."""
-    if workers == 1 or len(pending) <= 1:
-        for index in pending:
-            yield make_shard(spec, values, index)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    # spawn, not fork: the parent holds Open3D and torch thread pools, which do not survive a fork
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-    try:
-        futures = [pool.submit(make_shard, spec, values, index) for index in pending]
-        for future in as_completed(futures):
-            yield future.result()
-    finally:  # on an error or an interrupt, drop the shards not started instead of making them all first
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _ray_shards(address: str, spec: dict, values: dict, pending: list[int]):
-    """The same shards made by Ray tasks; at most twice the cluster's CPUs in flight, so memory stays bounded."""
-    try:
-        import ray
-    except ImportError:
-        raise InputError("--ray needs Ray: pip install 'redsdf[ray]'") from None
-    ray.init(address=None if address == "local" else address, ignore_reinit_error=True, include_dashboard=False,
-             logging_level="ERROR")
-    try:
-        task = ray.remote(num_cpus=1)(make_shard)
-        limit = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-        queue, running = list(pending), []
-        while queue or running:
-            while queue and len(running) < limit:
-                running.append(task.remote(spec, values, queue.pop(0)))
-            done, running = ray.wait(running, num_returns=1)
-            yield ray.get(done[0])
-    finally:
-        ray.shutdown()
 
 
 def _progress(enabled: bool, total: int, initial: int):

@@ -41,13 +41,15 @@ class ArticulatedBody(Reach):
         geometry = {k: list(v) for k, v in parsed.geometry.items()}
         default_poses = full.forward(torch.zeros(1, 0, dtype=torch.float64))[0].numpy()
         self.hulls: dict[str, int] = {}  # hull link: number of links folded into its hull
+        self.hull_meshes: dict[str, trimesh.Trimesh] = {}  # hull link: the hull, in the link's frame
         for link in match_names(spec.hull_below, full.link_names, "link"):
             if link in removed:
                 continue
             below = [b for b in full.subtree(link)[1:] if b in geometry]
             removed.update(full.subtree(link)[1:])
             if below:
-                geometry.setdefault(link, []).append(_hull(link, below, geometry, full, default_poses))
+                self.hull_meshes[link] = _hull(link, below, geometry, full, default_poses)
+                geometry.setdefault(link, []).append(self.hull_meshes[link])
                 self.hulls[link] = len(below)
         self.link_names = tuple(n for n in full.link_names if n in geometry and n not in removed)
         if not self.link_names:
@@ -99,6 +101,18 @@ class ArticulatedBody(Reach):
     def check_q(self, q) -> np.ndarray:
         """q as (B, dof) float64; InputError naming the joint for a value outside its limits."""
         return self.chain.check(q)
+
+    def frame_offset(self, frame: str) -> tuple[str, np.ndarray]:
+        """A URDF link rigidly fixed below a link of the chain (a grasping frame): that chain link, and the frame's
+        origin (3,) metres in it. InputError if no fixed joints lead from the frame to the chain."""
+        joints = {j.child: j for j in parse_urdf(resolve_urdf(self.spec.urdf)).joints}
+        offset, link = np.eye(4), frame
+        while link not in self.chain.link_index:
+            joint = joints.get(link)
+            if joint is None or joint.type != "fixed":
+                raise InputError(f"frame '{frame}' is not fixed to a link of body '{self.name}'")
+            offset, link = joint.origin @ offset, joint.parent
+        return link, offset[:3, 3]
 
     # --- geometry ------------------------------------------------------------------------------------------------
 

@@ -25,6 +25,7 @@ class Joint:
     lower: float  # radians or metres; continuous joints get (-pi, pi)
     upper: float
     mimic: tuple[str, float, float] | None = None  # (master joint, multiplier, offset)
+    velocity: float = float("inf")  # the URDF's velocity limit, rad/s or m/s; inf where it gives none
 
     @property
     def unit(self) -> str:
@@ -67,6 +68,7 @@ class Chain:
         self.fixed_values.update(fixed_values or {})
         self.lower = np.array([self.joints[n].lower for n in joint_names])
         self.upper = np.array([self.joints[n].upper for n in joint_names])
+        self.velocity = np.array([self.joints[n].velocity for n in joint_names])  # (dof,) rad/s or m/s
         self._origins = torch.from_numpy(np.stack([np.eye(4) if j is None else j.origin for j in self._joint_of]))
         self._axes = torch.from_numpy(np.stack([np.zeros(3) if j is None else j.axis for j in self._joint_of]))
         # Per link, the constant parts of its joint's motion as 4x4 matrices: a rotation by t about axis a is

@@ -137,7 +137,10 @@ def _joint(j) -> Joint:
         mimic = (j.mimic.joint, float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0),
                  float(j.mimic.offset or 0.0))
     kind = j.type if j.type in MOVABLE else "fixed"
-    return Joint(j.name, kind, j.parent, j.child, origin, axis, lower, upper, mimic)
+    velocity = float("inf")
+    if j.limit is not None and j.limit.velocity is not None and j.limit.velocity > 0:
+        velocity = float(j.limit.velocity)
+    return Joint(j.name, kind, j.parent, j.child, origin, axis, lower, upper, mimic, velocity)
 
 
 def _visual_mesh(visual, link: str, urdf: Path) -> trimesh.Trimesh | None:

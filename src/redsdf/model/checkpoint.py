@@ -97,7 +97,11 @@ def read_metadata(directory: str | os.PathLike) -> dict:
 
 def load(directory: str | os.PathLike, body: str | None = None) -> LearnedField:
     """Load a checkpoint folder, or a shipped model by name (``table``, ``human``); with ``body`` given,
-    refuse a checkpoint made for another body."""
+    refuse a checkpoint made for another body.
+
+    A ReDSDF comes back as a FastField: ``distance`` runs the fused query without autograd (the same numbers,
+    tested against autograd, in about two thirds of the time); its ``net`` is the network, for training.
+    """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
@@ -132,4 +136,8 @@ def load(directory: str | os.PathLike, body: str | None = None) -> LearnedField:
     if not all(torch.isfinite(v).all() for v in state.values()):
         raise CheckpointError(f"checkpoint weights contain NaN or infinite values: {directory}")
     kept = {k: v for k, v in metadata.items() if k not in ("format", "version")}
+    if isinstance(net, ReDSDFNet):  # queries take the fused path (no autograd); ``.net`` stays the reference
+        from redsdf.model.fast import FastField
+
+        return FastField(net, body_name=body_meta.get("name", ""), joint_names=joint_names, metadata=kept)
     return LearnedField(net, body_name=body_meta.get("name", ""), joint_names=joint_names, metadata=kept)

@@ -135,6 +135,30 @@ class LearnedField(Field):
         return self.net.value(x, q)
 
 
+class ExactField(Field):
+    """The ground truth through the Field contract: the exact distance to a static Body (``ExactDistance``) or to
+    an ArticulatedBody at q (its ``exact``), computed in float64 from the float32 points every field gets."""
+
+    def __init__(self, body):
+        self.body_name = body.name
+        self.joint_names = tuple(body.joint_names)
+        self.joint_limits = getattr(body, "limits", None) if self.joint_names else None
+        if self.joint_names:
+            self._exact = body.exact
+        else:
+            from redsdf.geometry.exact import ExactDistance
+
+            static = ExactDistance(body)
+            self._exact = lambda x, q: static(x)
+
+    def _query(self, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q_one = q[0].double().numpy() if self.joint_names else None
+        if self.joint_names and len(q) and not torch.equal(q, q[:1].expand_as(q)):
+            raise InputError("the exact distance takes one configuration for all points")
+        distance, gradient = self._exact(x.double().numpy(), q_one)
+        return torch.from_numpy(distance), torch.from_numpy(gradient)
+
+
 class MirroredField(Field):
     """A field seen through a mirror: d'(x, q) = d(M x, q) with M the reflection through a plane of the base
     frame, and gradient M grad d.

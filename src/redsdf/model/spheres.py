@@ -33,6 +33,7 @@ class SphereField(Field):
         self.joint_limits = body.limits
         self.chain = body.chain.restricted(sorted(set(links)))  # only the joints that move some sphere
         self._columns = [body.joint_names.index(n) for n in self.chain.joint_names]
+        self.sphere_links = list(links)
         self.links = np.array([self.chain.link_index[n] for n in links])
         self.centres = torch.as_tensor(np.asarray(centres), dtype=torch.float64)
         self.radii = torch.as_tensor(np.asarray(radii), dtype=torch.float32)
@@ -97,13 +98,20 @@ def fit_spheres(body, links: tuple[str, ...], count: int, seed: int = 0, points:
     return sphere_links, np.array(centres), np.array(radii)
 
 
-def tiago_spheres(body, arms: tuple[str, ...] = ("left", "right")) -> SphereField:
-    """The paper's 30-sphere TIAGo++ model on ``body`` (the ``tiago`` preset): 18 on the body, 6 on each arm
-    (one per link from the second arm link to the palm)."""
-    links, centres, radii = fit_spheres(body, TIAGO_BODY_LINKS, 18)
+def tiago_sphere_groups(body, arms: tuple[str, ...] = ("left", "right")) -> dict[str, SphereField]:
+    """The paper's 30-sphere TIAGo++ model on ``body`` (the ``tiago`` preset) in its three groups (IV-B):
+    ``body`` with 18 spheres, and one group of 6 per arm (one per link from the second arm link to the palm)."""
+    groups = {"body": fit_spheres(body, TIAGO_BODY_LINKS, 18)}
     for side in arms:
-        for pattern in TIAGO_ARM_LINKS:
-            arm_links, arm_centres, arm_radii = fit_spheres(body, (pattern.format(side=side),), 1)
-            links += arm_links
-            centres, radii = np.concatenate([centres, arm_centres]), np.concatenate([radii, arm_radii])
-    return SphereField(body, links, centres, radii)
+        fitted = [fit_spheres(body, (pattern.format(side=side),), 1) for pattern in TIAGO_ARM_LINKS]
+        groups[side] = (sum((f[0] for f in fitted), []), np.concatenate([f[1] for f in fitted]),
+                        np.concatenate([f[2] for f in fitted]))
+    return {name: SphereField(body, *group) for name, group in groups.items()}
+
+
+def tiago_spheres(body, arms: tuple[str, ...] = ("left", "right")) -> SphereField:
+    """The 30 spheres of ``tiago_sphere_groups`` as one field: the distance to the nearest of them."""
+    groups = tiago_sphere_groups(body, arms).values()
+    links = [link for group in groups for link in group.sphere_links]
+    return SphereField(body, links, np.concatenate([g.centres.numpy() for g in groups]),
+                       np.concatenate([g.radii.numpy() for g in groups]))

@@ -1,0 +1,37 @@
+"""Tune the whole-body presets (kappa, v_bar) per distance model on seeds disjoint from the evaluation's.
+
+    python benchmarks/tune_wbc.py --out runs/wbc-tune [--episodes 10] [--seed 100000]
+
+Runs every (kappa, v_bar) of the grid below for the redsdf and spheres distance models on the same seeded targets,
+prints the table, and the settings `choose_presets` picks: "task" the most successful, "cautious" the most
+successful among those with the fewest collisions. The exact distance takes redsdf's presets (same kind of field).
+Resumable: rerun the same command to finish.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from redsdf.experiments.wbc import WholeBodyExperimentConfig, choose_presets, format_table, run_experiment, summarise
+
+GRID = {"redsdf": [(0.08, 0.8), (0.12, 0.8), (0.2, 0.8), (0.08, 2.0), (0.12, 2.0), (0.2, 2.0)],
+        "spheres": [(0.1, 2.0), (0.2, 2.0), (0.3, 2.0), (0.1, 4.0), (0.2, 4.0), (0.3, 4.0)]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=100_000)
+    parser.add_argument("--workers", type=int)
+    args = parser.parse_args()
+    methods = tuple(f"{d}:{k}:{v}" for d, grid in GRID.items() for k, v in grid)
+    config = WholeBodyExperimentConfig(episodes=args.episodes, methods=methods, seed=args.seed)
+    summary = summarise(run_experiment(config, args.out, workers=args.workers))
+    print(format_table(summary))
+    print(json.dumps(choose_presets(summary), indent=1))
+
+
+if __name__ == "__main__":
+    main()

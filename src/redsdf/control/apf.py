@@ -1,0 +1,235 @@
+"""Reactive control by artificial potential fields (paper III-B, eq. 5-8): a PID per hand pulls it to its
+target, points of interest are pushed away from obstacles along the distance field's gradient, both mapped to
+joint velocities through Jacobian transposes, and the sum rescaled by one factor to respect the joint limits.
+
+Knows no simulator: it reads q and targets, and returns joint velocities.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from redsdf.model.field import Field
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RepulsionConfig:
+    """The obstacle-avoidance field of eq. 5-6."""
+
+    kappa: float = 0.12  # metres: the distance beyond which an obstacle is ignored (the authors' WBC ReDSDF value)
+    v_bar: float = 0.8  # m/s: the repulsive speed at d = 0 (the authors' WBC ReDSDF value)
+
+    def __post_init__(self) -> None:
+        if self.kappa <= 0 or self.v_bar < 0:
+            raise ValueError(f"need kappa > 0 and v_bar >= 0, got kappa={self.kappa}, v_bar={self.v_bar}")
+
+
+@dataclass
+class PIDConfig:
+    """The Cartesian PID of each hand (III-B); gains are the authors' whole-body ones (field notes)."""
+
+    kp: float = 20.0  # 1/s
+    ki: float = 5.0  # 1/s^2
+    kd: float = 1.0
+    max_speed: float = 2.0  # m/s: the command's norm is capped here, and the integral frozen while it is
+
+
+def energy(distance: torch.Tensor, config: RepulsionConfig) -> torch.Tensor:
+    """Eq. 5: E = v_bar / (2 kappa) (d - kappa)^2 for d <= kappa, 0 beyond; (P,) for distances (P,) metres."""
+    gap = (distance - config.kappa).clamp(max=0)
+    return config.v_bar / (2 * config.kappa) * gap * gap
+
+
+def repulsive_velocity(distance: torch.Tensor, gradient: torch.Tensor, config: RepulsionConfig) -> torch.Tensor:
+    """Eq. 6: -dE/dx = -(v_bar / kappa) (d - kappa) grad d, (P, 3) m/s for distances (P,) and gradients (P, 3).
+
+    The paper defines no energy inside an obstacle (d < 0). A learned field can read below zero before the
+    meshes touch, and a repulsion that vanished there would let the point move further in, so below zero the
+    speed is held at its value at d = 0, v_bar, along the gradient.
+    """
+    speed = config.v_bar / config.kappa * (config.kappa - distance.clamp(min=0)).clamp(min=0)
+    return speed.unsqueeze(1) * gradient
+
+
+LIMIT_MARGIN = 1e-3  # rad or m: a joint this close to a limit counts as at it (position control stops a few
+# micro-radians short, which would otherwise scale every joint's speed to almost nothing)
+
+
+def rescale_to_limits(qdot: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                      max_speed: np.ndarray, dt: float) -> tuple[np.ndarray, float]:
+    """Joint velocities (dof,) scaled by one common factor in [0, 1] so that every joint stays within its speed
+    limit and, over one period dt (s), within its position limits; the direction is kept (paper III-B: no
+    per-joint clipping). A joint already at a limit and pushed further out cannot move, so that component is
+    dropped first (within LIMIT_MARGIN of it); otherwise one joint at its limit would stop the whole robot.
+
+    Returns the scaled velocities and the factor.
+    """
+    at_limit = ((q <= lower + LIMIT_MARGIN) & (qdot < 0)) | ((q >= upper - LIMIT_MARGIN) & (qdot > 0))
+    qdot = np.where(at_limit, 0.0, qdot)
+    room = np.where(qdot > 0, upper - q, lower - q) / dt  # the speed that reaches the limit in one period
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.concatenate([max_speed / np.abs(qdot), np.abs(room) / np.abs(qdot)])
+    factor = float(min(1.0, np.nanmin(ratios, initial=np.inf)))
+    return qdot * factor, factor
+
+
+class PID:
+    """A Cartesian PID with its own state (one per hand: the authors' code shared one between both hands)."""
+
+    def __init__(self, config: PIDConfig):
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = np.zeros(3)
+        self.previous: np.ndarray | None = None
+
+    def __call__(self, error: np.ndarray, dt: float) -> np.ndarray:
+        """Velocity (3,) m/s towards the target for the position error (3,) metres, target minus hand."""
+        c = self.config
+        derivative = np.zeros(3) if self.previous is None else (error - self.previous) / dt
+        self.previous = error
+        command = c.kp * error + c.ki * (self.integral + error * dt) + c.kd * derivative
+        norm = np.linalg.norm(command)
+        if norm > c.max_speed:  # saturated: cap the norm, and do not wind the integral up
+            return command * (c.max_speed / norm)
+        self.integral += error * dt
+        return command
+
+
+@dataclass
+class Obstacle:
+    """A distance field that one group of points of interest keeps away from.
+
+    ``joints`` names, for each of the field's joints (``field.joint_names`` order), the robot joint that feeds
+    it; a field joint the robot does not control takes its value from ``held``. ``clearance`` (P,) metres is
+    subtracted from the field's distance (the radius of a sphere centred on each point, for the sphere model).
+    """
+
+    name: str
+    field: Field
+    points: str
+    joints: tuple[str, ...]
+    held: dict[str, float] = field(default_factory=dict)
+    clearance: np.ndarray | None = None
+
+
+@dataclass
+class ControlStep:
+    """What one control step returns: joint velocities and what it took to make them."""
+
+    qdot: np.ndarray  # (dof,) rad/s or m/s
+    reason: str = ""  # why the fail-safe stopped the robot, "" when it did not
+    distance_ms: float = 0.0  # wall time of the distance queries
+    step_ms: float = 0.0  # wall time of the whole step: kinematics, queries, fields, rescaling
+    min_distance: float = float("inf")  # metres: the smallest distance any point of interest read
+    scale: float = 1.0  # the common factor of rescale_to_limits
+
+
+class Controller:
+    """The whole-body controller of paper III-B.
+
+    Args:
+        kinematics: positions and Jacobians of the point groups (``PointKinematics``), in the robot's joints.
+        hands: hand name -> the point group holding its one end-effector point.
+        obstacles: the fields to keep away from, each queried by one point group.
+        lower, upper: (dof,) joint position limits; max_speed (dof,) velocity limits (rad/s, m/s).
+        repulsion: eq. 5-6; pid: the attractor; dt: the control period, seconds.
+    """
+
+    LIMIT_TOLERANCE = 1e-3  # rad or m: q this close outside a limit is read at the limit (position control
+    # overshoots it by about 1e-5 here); farther out is a fault
+
+    def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
+                 upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
+                 pid: PIDConfig | None = None, dt: float = 1 / 60):
+        self.kinematics, self.hands, self.obstacles = kinematics, dict(hands), list(obstacles)
+        self.joint_names = tuple(kinematics.joint_names)
+        self.lower, self.upper, self.max_speed = (np.asarray(a, dtype=np.float64) for a in (lower, upper, max_speed))
+        self.repulsion, self.dt = repulsion or RepulsionConfig(), dt
+        self.pids = {hand: PID(pid or PIDConfig()) for hand in self.hands}
+        self._field_q = [self._q_map(o) for o in self.obstacles]
+        self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
+                           for o in self.obstacles]
+
+    def _q_map(self, obstacle: Obstacle) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Template (field dof,), columns of the field fed from q, and the q indices feeding them."""
+        names = obstacle.field.joint_names
+        unknown = [n for n in obstacle.joints if n not in self.joint_names and n not in obstacle.held]
+        if len(obstacle.joints) != len(names) or unknown:
+            raise ValueError(f"obstacle '{obstacle.name}': needs one robot joint (or a held value) per field joint "
+                             f"({len(names)}), got {len(obstacle.joints)}; not robot joints: {unknown}")
+        template = np.array([obstacle.held.get(n, 0.0) for n in names], dtype=np.float32)
+        fed = [k for k, j in enumerate(obstacle.joints) if j not in obstacle.held]
+        return template, np.array(fed, dtype=int), np.array([self.joint_names.index(obstacle.joints[k]) for k in fed])
+
+    def reset(self) -> None:
+        for pid in self.pids.values():
+            pid.reset()
+
+    def step(self, q: np.ndarray, targets: dict[str, np.ndarray]) -> ControlStep:
+        """Joint velocities for configuration q (dof,) and hand targets (3,) metres in the base frame.
+
+        Never raises: a NaN, a q outside its limits or a failed distance query gives zero velocity, with the
+        reason in the result and in the log.
+        """
+        start = time.perf_counter()
+        try:
+            q = self._checked(np.asarray(q, dtype=np.float64))
+            step = self._step(q, targets)
+        except Exception as exc:  # the fail-safe: any fault stops the robot, the loop goes on
+            reason = f"{type(exc).__name__}: {exc}"
+            log.warning("control step stopped the robot: %s", reason)
+            return ControlStep(np.zeros(len(self.joint_names)), reason=reason,
+                               step_ms=(time.perf_counter() - start) * 1e3)
+        step.step_ms = (time.perf_counter() - start) * 1e3
+        return step
+
+    def _checked(self, q: np.ndarray) -> np.ndarray:
+        if q.shape != (len(self.joint_names),) or not np.isfinite(q).all():
+            raise ValueError(f"q must be {len(self.joint_names)} finite values, got {q}")
+        outside = (q < self.lower - self.LIMIT_TOLERANCE) | (q > self.upper + self.LIMIT_TOLERANCE)
+        if outside.any():
+            k = int(np.flatnonzero(outside)[0])
+            raise ValueError(f"q[{k}] = {q[k]:.4g} is outside the limits of {self.joint_names[k]} "
+                             f"[{self.lower[k]:.4g}, {self.upper[k]:.4g}]")
+        return np.clip(q, self.lower, self.upper)
+
+    def _step(self, q: np.ndarray, targets: dict[str, np.ndarray]) -> ControlStep:
+        points = self.kinematics(q)
+        qdot = np.zeros(len(q))
+        for hand, group in self.hands.items():
+            position, jacobian = points[group]
+            velocity = self.pids[hand](np.asarray(targets[hand], dtype=np.float64) - position[0].numpy(), self.dt)
+            qdot += jacobian[0].numpy().T @ velocity
+        query_start = time.perf_counter()
+        pushes: dict[str, list[torch.Tensor]] = {}
+        nearest = float("inf")
+        q32 = torch.from_numpy(q.astype(np.float32))
+        for obstacle, (template, fed, index), clearance in zip(self.obstacles, self._field_q, self._clearance):
+            field_q = torch.from_numpy(template.copy())
+            field_q[fed] = q32[index]
+            x = points[obstacle.points][0].float()
+            distance, gradient = obstacle.field.distance(x, field_q)
+            if clearance is not None:
+                distance = distance - clearance
+            if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
+                raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
+            nearest = min(nearest, float(distance.min())) if len(distance) else nearest
+            pushes.setdefault(obstacle.points, []).append(repulsive_velocity(distance, gradient, self.repulsion))
+        distance_ms = (time.perf_counter() - query_start) * 1e3
+        for group, velocities in pushes.items():
+            velocity = torch.stack(velocities).mean(dim=0).double()  # eq. 7: the mean over the group's obstacles
+            jacobian = points[group][1]  # (P, 3, dof)
+            qdot += torch.einsum("pkd,pk->d", jacobian, velocity).numpy()  # eq. 8: sum of J_i^T x_i
+        if not np.isfinite(qdot).all():
+            raise ValueError("the joint velocity is not finite")
+        qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)
+        return ControlStep(qdot, distance_ms=distance_ms, min_distance=nearest, scale=scale)

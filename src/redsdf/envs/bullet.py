@@ -1,0 +1,229 @@
+"""A robot in a headless pybullet simulation: position-controlled joints and contacts on its collision meshes.
+
+The robot is the URDF of an ArticulatedBody, as the body sees it: excluded subtrees removed, and every subtree
+the body folds into a convex hull (TIAGo++'s fingers) replaced by that hull, fixed to its link, for collision
+and drawing. pybullet holds at most 128 links, and TIAGo++ has 129 with its fingers.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from redsdf.atomic import atomic_path, write_text
+from redsdf.errors import InputError
+from redsdf.geometry.articulated import ArticulatedBody
+from redsdf.geometry.bodies import resolve_package_uri
+from redsdf.geometry.urdf import resolve_urdf
+
+CACHE = Path.home() / ".cache" / "redsdf" / "bullet"  # URDFs and hull meshes written for pybullet
+
+
+def bullet_urdf(body: ArticulatedBody, cache: Path = CACHE) -> Path:
+    """A URDF of ``body`` that pybullet loads: what the body removed is removed, its hulls added as a visual and
+    a collision of their link, mesh paths made absolute. Written once per body fingerprint, atomically."""
+    source = resolve_urdf(body.spec.urdf)
+    folder = cache / f"{body.name}-{body.fingerprint}"
+    path = folder / "robot.urdf"
+    if path.is_file():
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    tree = ET.parse(source)
+    root = tree.getroot()
+    keep = set(body.chain.link_names) | set(body.link_names)
+    keep |= _links_without_geometry_between(root, keep)
+    for element in list(root):
+        if element.tag == "link" and element.get("name") not in keep:
+            root.remove(element)
+        elif element.tag == "joint" and element.find("child").get("link") not in keep:
+            root.remove(element)
+    for mesh in root.iter("mesh"):
+        mesh.set("filename", resolve_package_uri(mesh.get("filename"), source.parent))
+    for link, hull in body.hull_meshes.items():
+        file = folder / f"{link}_hull.obj"
+        with atomic_path(file) as tmp:
+            hull.export(str(tmp), file_type="obj")
+        element = next(e for e in root.findall("link") if e.get("name") == link)
+        for tag in ("visual", "collision"):
+            shape = ET.SubElement(element, tag)
+            ET.SubElement(ET.SubElement(shape, "geometry"), "mesh", filename=str(file))
+    write_text(path, ET.tostring(root, encoding="unicode"))
+    return path
+
+
+def _links_without_geometry_between(root: ET.Element, kept: set[str]) -> set[str]:
+    """Links on the way from the root to a kept link (frames such as base_footprint), so the tree stays whole."""
+    parent = {j.find("child").get("link"): j.find("parent").get("link") for j in root.findall("joint")}
+    between = set()
+    for link in kept:
+        while link in parent and parent[link] not in kept | between:
+            link = parent[link]
+            between.add(link)
+    return between
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Two links of the simulation touching or interpenetrating (``depth`` metres, positive when they overlap)."""
+
+    link_a: str
+    link_b: str
+    depth: float
+
+
+class BulletRobot:
+    """One robot in its own pybullet DIRECT client (no display), base fixed, gravity on.
+
+    ``step(q_target)`` drives the joints of ``joint_names`` to q_target by pybullet's position control over
+    ``substeps`` physics steps; every other movable joint is held where ``reset`` put it. Self-contacts are
+    reported between links that are not adjacent: links joined by one movable joint (through links without
+    collision geometry) and links rigidly fixed together cannot collide in a way control could change, and
+    pybullet ignores them here; every other pair counts.
+
+    Args:
+        body: the articulated body the URDF is written from (``bullet_urdf``).
+        joint_names: the controlled joints, in the order of q.
+        dt: the control period, seconds (paper IV-B: 60 Hz).
+        substeps: physics steps per control period (the authors': 4, at 240 Hz).
+    """
+
+    def __init__(self, body: ArticulatedBody, joint_names: tuple[str, ...], dt: float = 1 / 60, substeps: int = 4):
+        import pybullet
+
+        self.p = pybullet
+        self.client = pybullet.connect(pybullet.DIRECT)
+        self.dt, self.substeps = dt, substeps
+        pybullet.setTimeStep(dt / substeps, physicsClientId=self.client)
+        pybullet.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        self.robot = pybullet.loadURDF(str(bullet_urdf(body)), useFixedBase=True, flags=pybullet.URDF_USE_SELF_COLLISION,
+                                       physicsClientId=self.client)
+        self.link_names: dict[int, str] = {-1: self._call("getBodyInfo", self.robot)[0].decode()}
+        self.joint_index: dict[str, int] = {}
+        self._parent: dict[int, int] = {}
+        self._movable: dict[int, bool] = {}
+        for k in range(self._call("getNumJoints", self.robot)):
+            info = self._call("getJointInfo", self.robot, k)
+            self.joint_index[info[1].decode()] = k
+            self.link_names[k] = info[12].decode()
+            self._parent[k] = info[16]
+            self._movable[k] = info[2] != pybullet.JOINT_FIXED
+        missing = [n for n in joint_names if n not in self.joint_index]
+        if missing:
+            raise InputError(f"joints not in the simulated robot: {', '.join(missing)}")
+        self._link_index = {name: k for k, name in self.link_names.items()}
+        self.joint_names = tuple(joint_names)
+        self._controlled = [self.joint_index[n] for n in joint_names]
+        self._exempt_pairs()
+
+    def _call(self, name: str, *args, **kwargs):
+        return getattr(self.p, name)(*args, **kwargs, physicsClientId=self.client)
+
+    def _has_collision(self, link: int) -> bool:
+        return bool(self._call("getCollisionShapeData", self.robot, link))
+
+    def _exempt_pairs(self) -> None:
+        """Turn off contacts between adjacent and rigidly joined links (see the class docstring)."""
+        with_shape = {k for k in self.link_names if self._call("getCollisionShapeData", self.robot, k)}
+
+        def rigid_root(k: int) -> int:  # the link that k moves with: up through fixed joints
+            while k != -1 and not self._movable[k]:
+                k = self._parent[k]
+            return k
+
+        group = {k: rigid_root(k) for k in self.link_names}
+        shaped_groups = {group[k] for k in with_shape}
+
+        def group_above(root: int) -> int:  # across one movable joint, then up to a group with geometry
+            above = -2 if root == -1 else group[self._parent[root]]
+            while above not in shaped_groups and above >= 0:
+                above = group[self._parent[above]]
+            return above
+
+        above = {g: group_above(g) for g in shaped_groups}
+        self.exempt: set[tuple[str, str]] = set()
+        links = sorted(with_shape)
+        for i, a in enumerate(links):
+            for b in links[i + 1:]:
+                ga, gb = group[a], group[b]
+                if ga == gb or above[ga] == gb or above[gb] == ga:
+                    self._call("setCollisionFilterPair", self.robot, self.robot, a, b, 0)
+                    self.exempt.add(tuple(sorted((self.link_names[a], self.link_names[b]))))
+
+    def reset(self, q: np.ndarray, held: dict[str, float] | None = None) -> None:
+        """Put the controlled joints at q (dof,) and the joints in ``held`` at their values, at rest."""
+        for name, value in {**dict(zip(self.joint_names, np.asarray(q, dtype=float))), **(held or {})}.items():
+            self._call("resetJointState", self.robot, self.joint_index[name], float(value), 0.0)
+        held_indices = [k for k, m in self._movable.items() if m and k not in self._controlled]
+        if held_indices:  # hold every other joint where it is, against gravity
+            positions = [self._call("getJointState", self.robot, k)[0] for k in held_indices]
+            self._call("setJointMotorControlArray", self.robot, held_indices, self.p.POSITION_CONTROL,
+                       targetPositions=positions)
+
+    def q(self) -> np.ndarray:
+        """(dof,) the controlled joints' positions, radians or metres."""
+        return np.array([s[0] for s in self._call("getJointStates", self.robot, self._controlled)])
+
+    def step(self, q_target: np.ndarray) -> None:
+        """Drive the controlled joints towards q_target (dof,) for one control period."""
+        self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.POSITION_CONTROL,
+                   targetPositions=[float(v) for v in q_target])
+        for _ in range(self.substeps):
+            self._call("stepSimulation")
+
+    def contacts(self) -> list[Contact]:
+        """Self-contacts of the last step between links that are not exempt, deepest first."""
+        found = [Contact(self.link_names[c[3]], self.link_names[c[4]], -c[8])
+                 for c in self._call("getContactPoints", self.robot, self.robot) if c[8] <= 0]
+        return sorted(found, key=lambda c: -c.depth)
+
+    def point_on_link(self, link: str, offset: np.ndarray) -> np.ndarray:
+        """(3,) metres, world frame: the point ``offset`` (3,) of link ``link``'s URDF frame, as simulated."""
+        index = self._link_index[link]
+        if index == -1:
+            position, orientation = self._call("getBasePositionAndOrientation", self.robot)
+        else:
+            state = self._call("getLinkState", self.robot, index, computeForwardKinematics=True)
+            position, orientation = state[4], state[5]
+        rotation = np.array(self._call("getMatrixFromQuaternion", orientation)).reshape(3, 3)
+        return rotation @ np.asarray(offset, dtype=float) + np.asarray(position)
+
+    def add_marker(self, position: np.ndarray, radius: float = 0.02, rgba=(0.1, 0.8, 0.1, 1.0)) -> int:
+        """A small sphere to look at (no collision): a target in a rendered picture."""
+        shape = self._call("createVisualShape", self.p.GEOM_SPHERE, radius=radius, rgbaColor=list(rgba))
+        return self._call("createMultiBody", baseMass=0, baseVisualShapeIndex=shape,
+                          basePosition=[float(v) for v in position])
+
+    def render(self, width: int = 480, height: int = 360, eye=(1.9, -1.3, 1.5), look_at=(0.1, 0.0, 0.8),
+               fov: float = 45.0) -> tuple[np.ndarray, np.ndarray]:
+        """An RGB picture (height, width, 3) uint8 by pybullet's TinyRenderer (no display needed), and the
+        (4, 4) matrix that takes world points to pixel coordinates (``project``)."""
+        view = self._call("computeViewMatrix", list(eye), list(look_at), [0, 0, 1])
+        projection = self._call("computeProjectionMatrixFOV", fov, width / height, 0.05, 10.0)
+        image = self._call("getCameraImage", width, height, view, projection, renderer=self.p.ER_TINY_RENDERER)
+        rgb = np.reshape(image[2], (height, width, 4))[:, :, :3].astype(np.uint8)
+        # pybullet's matrices are column-major OpenGL ones; pixels flip y.
+        clip = np.array(projection).reshape(4, 4).T @ np.array(view).reshape(4, 4).T
+        to_pixels = np.array([[width / 2, 0, 0, width / 2], [0, -height / 2, 0, height / 2], [0, 0, 1, 0],
+                              [0, 0, 0, 1]])
+        return rgb, to_pixels @ clip
+
+    def close(self) -> None:
+        if self.client is not None and self.p.isConnected(self.client):
+            self.p.disconnect(self.client)
+        self.client = None
+
+    def __enter__(self) -> "BulletRobot":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def project(camera: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (N, 2) of world points (N, 3) metres through ``render``'s camera matrix, and their depth
+    order key (N,): larger is farther."""
+    homogeneous = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ camera.T
+    return homogeneous[:, :2] / homogeneous[:, 3:4], homogeneous[:, 2] / homogeneous[:, 3]

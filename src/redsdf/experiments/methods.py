@@ -1,0 +1,139 @@
+"""The methods of paper Table I (top): whole-body controllers of TIAGo++, each a distance model with its
+repulsion preset.
+
+A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``) or ``none``:
+- ``redsdf``: the learned self-collision model (body + left arm, paper III-B). The right arm's points query it at
+  the left arm's joints; the left arm's query its mirror through y = 0 at the right arm's joints.
+- ``spheres``: the paper's 30 spheres in three groups (body 18, each arm 6); each arm sphere keeps away from the
+  body group and from the other arm's group, the repulsion applied at its centre (IV-B).
+- ``exact``: the exact mesh distance of each arm's points to body + other arm (not mirrored): what a learned
+  field could at best give, at the cost of the meshes.
+- ``none``: the PID alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
+from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
+from redsdf.envs.wbc import HANDS, JOINTS
+
+DISTANCES = ("redsdf", "spheres", "exact")
+# Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
+# Chosen by `redsdf wbc-tune` on seeds 100000 and up (the evaluation uses 0 and up): "task" is the setting with
+# the most successes, "cautious" the one with the most successes among those without a collision (README).
+PRESETS: dict[str, dict[str, RepulsionConfig]] = {
+    "redsdf": {"task": RepulsionConfig(kappa=0.12, v_bar=0.8), "cautious": RepulsionConfig(kappa=0.2, v_bar=1.5)},
+    "spheres": {"task": RepulsionConfig(kappa=0.2, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.3, v_bar=3.0)},
+    "exact": {"task": RepulsionConfig(kappa=0.12, v_bar=0.8), "cautious": RepulsionConfig(kappa=0.2, v_bar=1.5)},
+}
+METHODS = ("none",) + tuple(f"{d}-{p}" for p in ("task", "cautious") for d in DISTANCES)
+TABLE_METHODS = ("none", "spheres-task", "redsdf-task", "spheres-cautious", "redsdf-cautious", "exact-task",
+                 "exact-cautious")  # the paper's order, then the exact distance
+
+
+@dataclass
+class PoIConfig:
+    """Points of interest on each arm (paper IV-B: 66 per arm)."""
+
+    per_arm: int = 66
+    links: tuple[str, ...] = ("arm_{side}_[2-6]_link", "arm_{side}_tool_link", "wrist_{side}_ft*_link",
+                              "hand_{side}_palm_link")  # every arm link but the first, which sits on the torso
+    seed: int = 0
+
+
+def parse_method(method: str) -> tuple[str, RepulsionConfig | None]:
+    """(distance model, repulsion) of a method name; ValueError listing the names for an unknown one. A name may
+    also be ``<distance>:<kappa>:<v_bar>`` for a setting of one's own (tuning)."""
+    if method == "none":
+        return "none", None
+    if ":" in method:
+        distance, kappa, v_bar = method.split(":")
+        if distance in DISTANCES:
+            return distance, RepulsionConfig(kappa=float(kappa), v_bar=float(v_bar))
+    distance, _, preset = method.partition("-")
+    if distance in PRESETS and preset in PRESETS[distance]:
+        return distance, PRESETS[distance][preset]
+    raise ValueError(f"unknown method '{method}'; methods are {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR with "
+                     f"DISTANCE one of {', '.join(DISTANCES)}")
+
+
+class WholeBodyControllers:
+    """Builds the controller of any method for TIAGo++, sharing the robot, its points and the loaded models."""
+
+    def __init__(self, body, dt: float, poi: PoIConfig | None = None, pid: PIDConfig | None = None,
+                 model: str = "tiago-self"):
+        self.body, self.dt, self.poi, self.pid, self.model = body, dt, poi or PoIConfig(), pid, model
+        chain = body.chain.restricted(list(body.link_names), JOINTS)
+        self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
+        self.hand_points = {}
+        for side in HANDS:
+            link, offset = body.frame_offset(f"hand_{side}_grasping_frame")
+            self.hand_points[f"{side}_hand"] = PointsOfInterest((link,), offset[None])
+        self.arm_points = {f"{side}_arm": on_links(body, tuple(p.format(side=side) for p in self.poi.links),
+                                                  self.poi.per_arm, seed=self.poi.seed) for side in HANDS}
+        self._obstacles: dict[str, tuple[dict, list[Obstacle]]] = {}
+
+    def controller(self, method: str) -> Controller:
+        distance, repulsion = parse_method(method)
+        groups, obstacles = self._obstacles_for(distance)
+        kinematics = PointKinematics(self.body.chain, JOINTS, {**self.hand_points, **groups})
+        return Controller(kinematics, {side: f"{side}_hand" for side in HANDS}, obstacles, self.lower, self.upper,
+                          self.max_speed, repulsion=repulsion, pid=self.pid, dt=self.dt)
+
+    def _obstacles_for(self, distance: str) -> tuple[dict, list[Obstacle]]:
+        if distance not in self._obstacles:
+            build = {"none": lambda: ({}, []), "redsdf": self._redsdf, "spheres": self._spheres,
+                     "exact": self._exact}[distance]
+            self._obstacles[distance] = build()
+        return self._obstacles[distance]
+
+    @staticmethod
+    def _arm_joints(side: str) -> tuple[str, ...]:
+        return ("torso_lift_joint",) + tuple(f"arm_{side}_{k}_joint" for k in range(1, 8))
+
+    def _redsdf(self) -> tuple[dict, list[Obstacle]]:
+        import redsdf
+        from redsdf.model.field import MirroredField
+
+        model = redsdf.load(self.model)  # body + left arm, q = torso + left arm
+        if tuple(model.joint_names) != self._arm_joints("left"):
+            raise ValueError(f"model '{self.model}' is not a TIAGo++ self-collision model (body + left arm): its "
+                             f"joints are {', '.join(model.joint_names)}")
+        return self.arm_points, [
+            Obstacle("body + left arm", model, "right_arm", self._arm_joints("left")),
+            Obstacle("body + right arm (mirror)", MirroredField(model), "left_arm", self._arm_joints("right"))]
+
+    def _exact(self) -> tuple[dict, list[Obstacle]]:
+        from redsdf.geometry.articulated import load_articulated
+        from redsdf.model.field import ExactField
+
+        obstacles = []
+        for side, other in (("right", "left"), ("left", "right")):
+            rest = load_articulated("tiago", name=f"tiago-{other}", exclude=(f"arm_{side}_1_link",),
+                                    joints=self._arm_joints(other))
+            obstacles.append(Obstacle(f"body + {other} arm", ExactField(rest), f"{side}_arm", self._arm_joints(other)))
+        return self.arm_points, obstacles
+
+    def _spheres(self) -> tuple[dict, list[Obstacle]]:
+        from redsdf.model.spheres import tiago_sphere_groups
+
+        spheres = tiago_sphere_groups(self.body)
+        groups, obstacles = {}, []
+        head = {n: 0.0 for n in self.body.joint_names if n not in JOINTS}
+        for side, other in (("right", "left"), ("left", "right")):
+            arm = spheres[side]
+            groups[f"{side}_spheres"] = PointsOfInterest(tuple(arm.sphere_links), arm.centres.numpy())
+            for name in ("body", other):
+                obstacles.append(Obstacle(f"{name} spheres", spheres[name], f"{side}_spheres",
+                                          tuple(self.body.joint_names), held=head, clearance=arm.radii.numpy()))
+        return groups, obstacles
+
+
+def arm_points_world(controllers: WholeBodyControllers, q: np.ndarray) -> np.ndarray:
+    """(132, 3) metres: both arms' points of interest at q (15,), for pictures."""
+    kinematics = PointKinematics(controllers.body.chain, JOINTS, controllers.arm_points)
+    return np.concatenate([p[0].numpy() for p in kinematics(q).values()])

@@ -1,0 +1,250 @@
+"""The whole-body control experiment of paper IV-B (Table I, top): episodes of every method on the same seeded
+targets, run on local cores or Ray, resumable, and summarised with the paper's metrics."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
+from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method
+from redsdf.parallel import map_unordered
+
+EPISODES_FILE = "episodes.jsonl"
+
+
+@dataclass
+class WholeBodyExperimentConfig:
+    """N episodes per method on seeds seed, seed + 1, ... (paper IV-B: 1000 per method)."""
+
+    episodes: int = 1000
+    methods: tuple[str, ...] = TABLE_METHODS
+    seed: int = 0  # the evaluation seeds; presets were tuned on seeds from 100000 up
+    task: WholeBodyTaskConfig = field(default_factory=WholeBodyTaskConfig)
+    poi: PoIConfig = field(default_factory=PoIConfig)
+    model: str = "tiago-self"  # the self-collision model of the redsdf methods
+    threads: int = 1  # torch threads per worker; timings are reported for this many
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"need at least one episode, got {self.episodes}")
+        for method in self.methods:
+            parse_method(method)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+
+@lru_cache(maxsize=2)
+def _scene(setup: str) -> tuple[WholeBodyEnv, WholeBodyControllers]:
+    """The simulation and the controller builder of a worker process, made once per set-up (a JSON string)."""
+    import torch
+
+    values = json.loads(setup)
+    torch.set_num_threads(values["threads"])
+    env = WholeBodyEnv(WholeBodyTaskConfig(**values["task"]))
+    return env, WholeBodyControllers(env.body, env.config.dt, PoIConfig(**values["poi"]), model=values["model"])
+
+
+@lru_cache(maxsize=16)
+def _controller(setup: str, method: str):
+    return _scene(setup)[1].controller(method)
+
+
+def _setup(config: WholeBodyExperimentConfig) -> str:
+    values = config.to_dict()
+    return json.dumps({k: values[k] for k in ("task", "poi", "model", "threads")}, sort_keys=True)
+
+
+def run_episode(setup: str, method: str, seed: int, trace: bool = False) -> dict:
+    """One episode of ``method`` on the targets of ``seed``; a pure function of its arguments (but for timings).
+
+    Returns a JSON-able record: the paper's metrics for this episode, and with ``trace`` the per-step hand errors
+    (m), nearest distance read by the controller (m) and commanded joint speeds.
+    """
+    env, _ = _scene(setup)
+    controller = _controller(setup, method)
+    c = env.config
+    q, targets = env.reset(seed)
+    controller.reset()
+    hands = env.hands()
+    held, still, reach_step, collision, faults = 0, 0, None, None, []
+    previous, jerk, steps = None, 0.0, 0
+    distance_ms, step_ms, nearest, errors, speeds = [], [], [], [], []
+    for step in range(c.steps):
+        command = controller.step(q, targets)
+        if command.reason:
+            faults.append(command.reason)
+        result = env.step(command.qdot)
+        q, hands, steps = result.q, result.hands, step + 1
+        error = {side: float(np.linalg.norm(hands[side] - targets[side])) for side in HANDS}
+        distance_ms.append(command.distance_ms)
+        step_ms.append(command.step_ms)
+        if previous is not None:  # the authors' smoothness: squared joint accelerations of the command
+            jerk += float(np.sum(((command.qdot - previous) * c.control_hz) ** 2))
+        previous = command.qdot
+        if trace:
+            errors.append([error[s] for s in HANDS])
+            nearest.append(command.min_distance)
+            speeds.append(float(np.abs(command.qdot).max()))
+        if result.contacts:
+            first = result.contacts[0]
+            collision = {"links": [first.link_a, first.link_b], "depth_m": first.depth, "time_s": steps * c.dt}
+            break
+        held = held + 1 if max(error.values()) < c.success_radius else 0
+        if held > c.success_steps and reach_step is None:
+            reach_step = steps
+        still = still + 1 if held and np.abs(command.qdot).max() < c.settle_speed else 0
+        if c.settle_s and still >= c.settle_s * c.control_hz:
+            break  # settled: the rest of the episode would repeat this still state
+    final = {side: float(np.linalg.norm(hands[side] - targets[side])) for side in HANDS}
+    record = {
+        "method": method, "seed": seed, "steps": steps, "collision": collision is not None,
+        "collision_detail": collision,
+        "success": collision is None and max(final.values()) < c.success_radius,
+        "final_error_m": float(np.mean(list(final.values()))), "final_error_per_hand_m": final,
+        "reach_time_s": (reach_step * c.dt) if reach_step is not None else c.episode_s,
+        # mean over the full episode's steps: a settled tail adds nothing, as it would if it were run
+        "smoothness": jerk / max(1, c.steps - 1),
+        "distance_ms": float(np.median(distance_ms)), "step_ms": float(np.median(step_ms)),
+        "faults": len(faults), "first_fault": faults[0] if faults else "",
+        "targets": {side: targets[side].tolist() for side in HANDS},
+    }
+    if trace:
+        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "max_speed": speeds, "dt": c.dt}
+    return record
+
+
+def run_experiment(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
+                   ray_address: str | None = None, progress: bool = True) -> list[dict]:
+    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds.
+
+    Each finished episode is appended to out/episodes.jsonl at once, so an interrupted run continues with the
+    episodes it had not finished, repeating and losing none. A folder holding another set-up is refused.
+    Returns the records of all episodes, in (seed, method) order.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    setup = _setup(config)
+    _check_setup(out, setup)
+    done = _read_records(out / EPISODES_FILE)
+    wanted = [(m, config.seed + k) for k in range(config.episodes) for m in config.methods]
+    pending = [(setup, m, s) for m, s in wanted if (m, s) not in done]
+    bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
+               disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    with open(out / EPISODES_FILE, "a") as log:
+        for record in map_unordered(run_episode, pending, workers=workers or os.cpu_count() or 1,
+                                    ray_address=ray_address):
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+            done[(record["method"], record["seed"])] = record
+            bar.update(1)
+    bar.close()
+    return [done[key] for key in sorted(wanted, key=lambda k: (k[1], config.methods.index(k[0])))]
+
+
+def _check_setup(out: Path, setup: str) -> None:
+    from redsdf.atomic import write_text
+    from redsdf.errors import InputError
+
+    path = out / "setup.json"
+    if path.exists():
+        if json.loads(path.read_text()) != json.loads(setup):
+            raise InputError(f"{out} holds episodes of another set-up (see {path}); use a new --out")
+    else:
+        write_text(path, json.dumps(json.loads(setup), indent=1))
+
+
+def _read_records(path: Path) -> dict[tuple[str, int], dict]:
+    """Finished episodes by (method, seed); a last line cut short by an interrupt is ignored (and rerun)."""
+    records = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            records[(record["method"], record["seed"])] = record
+    return records
+
+
+def _mean_ci(values) -> tuple[float, float]:
+    """Mean and half-width of its 95 % confidence interval (normal approximation); nan for no values."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 0:
+        return float("nan"), float("nan")
+    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
+    return float(values.mean()), float(half)
+
+
+def summarise(records: list[dict]) -> dict[str, dict]:
+    """The paper's metrics per method (IV-B): success rate, collisions, final error, reach time, smoothness over
+    collision-free episodes, and median distance and control-step times."""
+    summary = {}
+    for method in dict.fromkeys(r["method"] for r in records):
+        mine = [r for r in records if r["method"] == method]
+        free = [r for r in mine if not r["collision"]]
+        summary[method] = {
+            "episodes": len(mine), "success_rate": float(np.mean([r["success"] for r in mine])),
+            "collisions": int(sum(r["collision"] for r in mine)),
+            "final_error_cm": _mean_ci([100 * r["final_error_m"] for r in mine]),
+            "reach_time_s": _mean_ci([r["reach_time_s"] for r in mine]),
+            "smoothness": _mean_ci([r["smoothness"] for r in free]),
+            "distance_ms": float(np.median([r["distance_ms"] for r in mine])),
+            "step_ms": float(np.median([r["step_ms"] for r in mine])),
+            "faults": int(sum(r["faults"] for r in mine)),
+        }
+    return summary
+
+
+def format_table(summary: dict[str, dict], threads: int = 1) -> str:
+    """A markdown table laid out like the paper's Table I (methods as columns)."""
+    methods = list(summary)
+
+    def row(name: str, cell) -> str:
+        return f"| {name} | " + " | ".join(cell(summary[m]) for m in methods) + " |"
+
+    def pm(value: tuple[float, float], digits: int = 2) -> str:
+        return f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
+
+    lines = ["| | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|",
+             row("Episodes", lambda s: str(s["episodes"])),
+             row("Success rate", lambda s: f"{100 * s['success_rate']:.1f} %"),
+             row("# collisions", lambda s: f"{s['collisions']}/{s['episodes']}"),
+             row("Final err. (cm)", lambda s: pm(s["final_error_cm"])),
+             row("Reach time (s)", lambda s: pm(s["reach_time_s"])),
+             row("Smoothness", lambda s: pm(s["smoothness"])),
+             row(f"Distance time (ms, {threads} thread)", lambda s: f"{s['distance_ms']:.2f}"),
+             row(f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}")]
+    return "\n".join(lines) + "\n"
+
+
+def timed_episode(config: WholeBodyExperimentConfig, method: str, seed: int) -> dict:
+    """One traced episode in this process (for plots and pictures)."""
+    start = time.perf_counter()
+    record = run_episode(_setup(config), method, seed, trace=True)
+    record["wall_s"] = time.perf_counter() - start
+    return record
+
+
+def choose_presets(summary: dict[str, dict]) -> dict[str, dict[str, str]]:
+    """From tuning runs of ``distance:kappa:v_bar`` methods, per distance model: ``task``, the setting with the
+    highest success rate (fewer collisions break ties), and ``cautious``, the most successful among the settings
+    with the fewest collisions."""
+    chosen: dict[str, dict[str, str]] = {}
+    for distance in dict.fromkeys(m.split(":")[0] for m in summary if ":" in m):
+        mine = {m: s for m, s in summary.items() if m.split(":")[0] == distance}
+        task = max(mine, key=lambda m: (mine[m]["success_rate"], -mine[m]["collisions"]))
+        fewest = min(s["collisions"] for s in mine.values())
+        cautious = max((m for m in mine if mine[m]["collisions"] == fewest), key=lambda m: mine[m]["success_rate"])
+        chosen[distance] = {"task": task, "cautious": cautious}
+    return chosen
