@@ -15,14 +15,14 @@ import json
 
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, choose_presets, format_table, run_experiment, summarise
 
-GRID = {"redsdf": [(0.08, 0.8), (0.12, 0.8), (0.2, 0.8), (0.08, 2.0), (0.12, 2.0), (0.2, 2.0)],
-        "spheres": [(0.1, 2.0), (0.2, 2.0), (0.3, 2.0), (0.1, 4.0), (0.2, 4.0), (0.3, 4.0)]}
+GRID = {"redsdf": [(k, v) for k in (0.12, 0.2, 0.3) for v in (0.8, 2.0)],
+        "spheres": [(k, v) for k in (0.1, 0.2, 0.3) for v in (2.0, 4.0)]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True)
-    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=12)
     parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--workers", type=int)
     args = parser.parse_args()

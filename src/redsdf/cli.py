@@ -274,6 +274,20 @@ def cmd_bench(args) -> None:
     print(format_benchmark(result), end="")
 
 
+def cmd_wbc(args) -> None:
+    from redsdf.envs.wbc import WholeBodyTaskConfig
+    from redsdf.experiments.wbc import WholeBodyExperimentConfig, run_and_report
+
+    methods = tuple(m for group in args.methods for m in group.split(",") if m)
+    config = WholeBodyExperimentConfig(episodes=args.episodes, seed=args.seed, model=args.model,
+                                       task=WholeBodyTaskConfig(episode_s=args.episode_seconds),
+                                       **({"methods": methods} if methods else {}))
+    table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
+                           pictures=not args.no_pictures)
+    print(table, end="")
+    print(f"episodes, table and pictures in {args.out}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="redsdf", description="Regularized deep signed distance fields (ReDSDF).")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -359,6 +373,24 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--mesh", choices=("table", "human"), help="also time the exact distance to this demo object")
     bn.add_argument("--json", help="also write the numbers here")
     bn.set_defaults(run=cmd_bench)
+
+    from redsdf.experiments.methods import METHODS
+
+    wb = commands.add_parser("wbc", help="whole-body control of TIAGo++: every method on the same targets, the "
+                             "paper's Table I (top)")
+    wb.add_argument("--episodes", type=int, default=1000, help="episodes per method (paper: 1000)")
+    wb.add_argument("--methods", nargs="+", default=[], help=f"of: {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR "
+                    "(default: the paper's five and the exact distance at both presets)")
+    wb.add_argument("--out", required=True, help="folder for episodes, table and pictures (an interrupted run "
+                    "there resumes)")
+    wb.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")
+    wb.add_argument("--model", default="tiago-self", help="the TIAGo++ self-collision model of the redsdf methods")
+    wb.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
+    wb.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    wb.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
+    wb.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
+    wb.add_argument("--quiet", action="store_true", help="no progress bar")
+    wb.set_defaults(run=cmd_wbc)
 
     ft = commands.add_parser("fit", help="data, training, evaluation and pictures in one go",
                              usage="redsdf fit MESH --out MODEL [options] | redsdf fit urdf URDF_OR_NAME --out MODEL "

@@ -35,9 +35,11 @@ class RepulsionConfig:
 class PIDConfig:
     """The Cartesian PID of each hand (III-B); gains are the authors' whole-body ones (field notes)."""
 
-    kp: float = 20.0  # 1/s
-    ki: float = 5.0  # 1/s^2
-    kd: float = 1.0
+    kp: float = 20.0  # 1/s (authors)
+    ki: float = 5.0  # 1/s^2 (authors)
+    kd: float = 0.2  # the authors' 1 is unstable at 60 Hz through a Jacobian transpose: for an eigenvalue lambda
+    # of J J^T the error obeys e' = e (1 - lambda kp dt - lambda kd) + lambda kd e_prev, which diverges in a
+    # period-2 oscillation once lambda kd >= 1 (TIAGo++'s arms reach lambda of about 1 to 2; tests/test_control.py)
     max_speed: float = 2.0  # m/s: the command's norm is capped here, and the integral frozen while it is
 
 

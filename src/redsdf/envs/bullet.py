@@ -196,7 +196,7 @@ class BulletRobot:
         return self._call("createMultiBody", baseMass=0, baseVisualShapeIndex=shape,
                           basePosition=[float(v) for v in position])
 
-    def render(self, width: int = 480, height: int = 360, eye=(1.9, -1.3, 1.5), look_at=(0.1, 0.0, 0.8),
+    def render(self, width: int = 480, height: int = 360, eye=(1.45, -0.95, 1.45), look_at=(0.2, 0.0, 0.85),
                fov: float = 45.0) -> tuple[np.ndarray, np.ndarray]:
         """An RGB picture (height, width, 3) uint8 by pybullet's TinyRenderer (no display needed), and the
         (4, 4) matrix that takes world points to pixel coordinates (``project``)."""

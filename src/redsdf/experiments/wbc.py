@@ -63,8 +63,9 @@ def _setup(config: WholeBodyExperimentConfig) -> str:
     return json.dumps({k: values[k] for k in ("task", "poi", "model", "threads")}, sort_keys=True)
 
 
-def run_episode(setup: str, method: str, seed: int, trace: bool = False) -> dict:
+def run_episode(setup: str, method: str, seed: int, trace: bool = False, observer=None) -> dict:
     """One episode of ``method`` on the targets of ``seed``; a pure function of its arguments (but for timings).
+    ``observer(step, env, q)``, if given, is called after every step (pictures).
 
     Returns a JSON-able record: the paper's metrics for this episode, and with ``trace`` the per-step hand errors
     (m), nearest distance read by the controller (m) and commanded joint speeds.
@@ -84,6 +85,8 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False) -> dict
             faults.append(command.reason)
         result = env.step(command.qdot)
         q, hands, steps = result.q, result.hands, step + 1
+        if observer is not None:
+            observer(steps, env, q)
         error = {side: float(np.linalg.norm(hands[side] - targets[side])) for side in HANDS}
         distance_ms.append(command.distance_ms)
         step_ms.append(command.step_ms)
@@ -228,12 +231,33 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
     return "\n".join(lines) + "\n"
 
 
-def timed_episode(config: WholeBodyExperimentConfig, method: str, seed: int) -> dict:
-    """One traced episode in this process (for plots and pictures)."""
+def traced_episode(config: WholeBodyExperimentConfig, method: str, seed: int, frames: int = 0) -> tuple[dict, list]:
+    """One episode in this process with its per-step trace and, with ``frames``, that many pictures spread over
+    its first 12 s: (time s, RGB image, points of interest in pixels) each, the targets drawn as green balls."""
+    from redsdf.envs.bullet import project
+    from redsdf.experiments.methods import arm_points_world
+
+    setup = _setup(config)
+    env, controllers = _scene(setup)
+    every = max(1, int(12 * env.config.control_hz) // max(frames, 1))
+    pictures, markers = [], []
+
+    def observe(step: int, env: WholeBodyEnv, q: np.ndarray) -> None:
+        if not markers:
+            markers.extend(env.robot.add_marker(t) for t in env.targets.values())
+        if frames and (step == 1 or step % every == 0) and len(pictures) < frames:
+            image, camera = env.robot.render()
+            pixels, _ = project(camera, arm_points_world(controllers, q))
+            pictures.append((step * env.config.dt, image, pixels))
+
     start = time.perf_counter()
-    record = run_episode(_setup(config), method, seed, trace=True)
+    try:
+        record = run_episode(setup, method, seed, trace=True, observer=observe)
+    finally:
+        for marker in markers:
+            env.robot.p.removeBody(marker, physicsClientId=env.robot.client)
     record["wall_s"] = time.perf_counter() - start
-    return record
+    return record, pictures
 
 
 def choose_presets(summary: dict[str, dict]) -> dict[str, dict[str, str]]:
@@ -248,3 +272,27 @@ def choose_presets(summary: dict[str, dict]) -> dict[str, dict[str, str]]:
         cautious = max((m for m in mine if mine[m]["collisions"] == fewest), key=lambda m: mine[m]["success_rate"])
         chosen[distance] = {"task": task, "cautious": cautious}
     return chosen
+
+
+def run_and_report(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
+                   ray_address: str | None = None, progress: bool = True, pictures: bool = True) -> str:
+    """The experiment and everything it leaves in ``out``: episodes.jsonl and .csv, summary.json, table.md and,
+    with ``pictures``, the distributions, the nearest distance over one episode per method and a strip of the
+    first ReDSDF episode. Returns the table."""
+    from redsdf.experiments import report
+
+    out = Path(out)
+    records = run_experiment(config, out, workers=workers, ray_address=ray_address, progress=progress)
+    summary = summarise(records)
+    table = format_table(summary, threads=config.threads)
+    report.write_csv(records, out / "episodes.csv")
+    report.write_summary(summary, table, out, config.to_dict())
+    if pictures:
+        report.plot_distributions(records, out / "distributions.png")
+        traced = {m: traced_episode(config, m, config.seed)[0] for m in config.methods if m != "none"}
+        if traced:
+            report.plot_nearest_distance(traced, out / "nearest_distance.png")
+        shown = next((m for m in config.methods if m.startswith("redsdf")), config.methods[0])
+        _, frames = traced_episode(config, shown, config.seed, frames=5)
+        report.episode_strip(frames, out / "episode_strip.png", f"{shown}, seed {config.seed}")
+    return table

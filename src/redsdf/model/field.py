@@ -92,7 +92,7 @@ class Field(ABC):
                 raise InputError(f"q[{col}] = {q_np[row, col]:.4g} is outside the limits of joint "
                                  f"'{self.joint_names[col]}' [{self.joint_limits[col, 0]:.4g}, "
                                  f"{self.joint_limits[col, 1]:.4g}] that body '{self.body_name}' was trained on")
-        return torch.as_tensor(np.ascontiguousarray(q_np, dtype=np.float32))
+        return torch.from_numpy(np.array(q_np, dtype=np.float32))  # a copy: a broadcast view is read-only
 
     def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """(N,) distance; override where skipping the gradient is cheaper."""

@@ -1,0 +1,101 @@
+"""What an experiment leaves behind: the per-episode CSV, the table, distributions per method, distances over
+time, and a strip of pictures of one episode."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from redsdf.atomic import atomic_path, write_text
+
+CSV_COLUMNS = ("method", "seed", "success", "collision", "final_error_m", "reach_time_s", "smoothness", "steps",
+               "distance_ms", "step_ms", "faults")
+
+
+def write_csv(records: list[dict], path: Path) -> None:
+    """One row per episode, the columns of CSV_COLUMNS plus the colliding links."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(CSV_COLUMNS + ("collision_links",))
+    for r in records:
+        links = "+".join(r["collision_detail"]["links"]) if r["collision_detail"] else ""
+        writer.writerow([r[c] for c in CSV_COLUMNS] + [links])
+    write_text(path, buffer.getvalue())
+
+
+def _figure(rows: int, columns: int, size: tuple[float, float]):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt, *plt.subplots(rows, columns, figsize=size, squeeze=False)
+
+
+def plot_distributions(records: list[dict], path: Path) -> None:
+    """Per method: final error, reach time and smoothness (collision-free episodes) as box plots."""
+    methods = list(dict.fromkeys(r["method"] for r in records))
+    plt, figure, axes = _figure(1, 3, (15, 4.2))
+    panels = (("final error (cm)", lambda r: 100 * r["final_error_m"], False, records),
+              ("reach time (s)", lambda r: r["reach_time_s"], False, records),
+              ("smoothness, collision-free (log)", lambda r: max(r["smoothness"], 1e-3), True,
+               [r for r in records if not r["collision"]]))
+    for axis, (title, value, log, chosen) in zip(axes[0], panels):
+        data = [[value(r) for r in chosen if r["method"] == m] or [np.nan] for m in methods]
+        axis.boxplot(data, showfliers=True)
+        axis.set_xticks(range(1, len(methods) + 1), methods, rotation=35, ha="right", fontsize=8)
+        axis.set_title(title)
+        if log:
+            axis.set_yscale("log")
+        axis.grid(alpha=0.3)
+    figure.tight_layout()
+    _save(plt, figure, path)
+
+
+def plot_nearest_distance(traces: dict[str, dict], path: Path, kappa: dict[str, float] | None = None) -> None:
+    """The nearest distance read by each controller over one episode's time (traced records by method)."""
+    plt, figure, axes = _figure(1, 1, (8, 4))
+    axis = axes[0, 0]
+    for method, record in traces.items():
+        trace = record["trace"]
+        t = np.arange(len(trace["nearest_m"])) * trace["dt"]
+        nearest = np.asarray(trace["nearest_m"], dtype=float)
+        if np.isfinite(nearest).any():
+            end = " (collision)" if record["collision"] else ""
+            axis.plot(t, 100 * nearest, label=f"{method}{end}")
+    axis.axhline(0, color="black", linewidth=0.8)
+    axis.set_xlabel("time (s)")
+    axis.set_ylabel("nearest distance read (cm)")
+    axis.set_title(f"seed {next(iter(traces.values()))['seed']}: the smallest distance any point of interest read")
+    axis.legend(fontsize=8)
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    _save(plt, figure, path)
+
+
+def episode_strip(frames: list[tuple[float, np.ndarray, np.ndarray]], path: Path, title: str) -> None:
+    """Pictures of an episode side by side: (time s, RGB image, points of interest (P, 2) in pixels) per frame."""
+    plt, figure, axes = _figure(1, len(frames), (3.2 * len(frames), 3.0))
+    for axis, (time_s, image, pixels) in zip(axes[0], frames):
+        axis.imshow(image)
+        axis.scatter(pixels[:, 0], pixels[:, 1], color="tab:blue", s=3)
+        axis.set_title(f"t = {time_s:.1f} s", fontsize=9)
+        axis.set_axis_off()
+    figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    _save(plt, figure, path)
+
+
+def _save(plt, figure, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip("."))
+    plt.close(figure)
+
+
+def write_summary(summary: dict, table: str, out: Path, config: dict) -> None:
+    write_text(out / "summary.json", json.dumps({"config": config, "summary": summary}, indent=1))
+    write_text(out / "table.md", table)

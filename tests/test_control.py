@@ -1,0 +1,156 @@
+"""Reactive control (paper III-B, eq. 5-8) on toy kinematics with analytic obstacles: a point robot and a planar
+two-link arm against a ball."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import assert_close
+from redsdf.control.apf import (PID, Controller, Obstacle, PIDConfig, RepulsionConfig, energy, rescale_to_limits,
+                                repulsive_velocity)
+from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
+from redsdf.geometry.articulated import ArticulatedBody
+from redsdf.geometry.urdf import BodySpec
+from redsdf.model.field import Field
+
+
+class Ball(Field):
+    """A ball of radius 0.1 m at ``centre``: d = |x - c| - r, unit gradients."""
+
+    body_name = "ball"
+
+    def __init__(self, centre=(0.0, 0.0, 0.0), radius: float = 0.1):
+        self.centre, self.radius = torch.tensor(centre, dtype=torch.float32), radius
+
+    def _query(self, x, q):
+        gap = x - self.centre
+        norm = gap.norm(dim=1)
+        return norm - self.radius, gap / norm.unsqueeze(1)
+
+
+class Broken(Field):
+    body_name = "broken"
+
+    def _query(self, x, q):
+        raise RuntimeError("the distance server is down")
+
+
+def test_repulsion_points_away_from_the_obstacle_and_vanishes_beyond_kappa():
+    config = RepulsionConfig(kappa=0.2, v_bar=1.0)
+    x = torch.tensor([[0.15, 0, 0], [0.25, 0, 0], [0, 0.35, 0], [0, 0, 0.5]])  # d = 0.05, 0.15, 0.25, 0.4
+    distance, gradient = Ball().distance(x)
+    velocity = repulsive_velocity(distance, gradient, config)
+    assert (torch.einsum("pk,pk->p", velocity[:2], x[:2]) > 0).all(), "the push must point away from the centre"
+    assert_close(velocity[:2].norm(dim=1), [0.75, 0.25], 1e-6, "speed falls linearly from v_bar at d = 0")
+    assert_close(velocity[2:], np.zeros((2, 3)), 0, "no push beyond kappa")
+    assert_close(energy(distance, config), [1 / 0.4 * 0.15**2, 1 / 0.4 * 0.05**2, 0, 0], 1e-7, "eq. 5")
+    inside = repulsive_velocity(torch.tensor([-0.02]), torch.tensor([[1.0, 0, 0]]), config)
+    assert_close(inside, [[1.0, 0, 0]], 1e-7, "inside, the push stays at v_bar")
+
+
+def test_rescaling_keeps_the_direction_and_every_limit():
+    rng = np.random.default_rng(0)
+    lower, upper, max_speed, dt = -np.ones(6), np.ones(6), np.array([0.5, 1, 1, 2, 2, 0.07]), 1 / 60
+    for _ in range(200):
+        q = rng.uniform(-0.99, 0.99, 6)
+        qdot = rng.normal(scale=3, size=6)
+        scaled, factor = rescale_to_limits(qdot, q, lower, upper, max_speed, dt)
+        assert 0 < factor <= 1
+        assert_close(scaled, factor * qdot, 1e-12, "one common factor, so the direction is kept")
+        assert (np.abs(scaled) <= max_speed + 1e-12).all()
+        assert ((q + scaled * dt >= lower - 1e-12) & (q + scaled * dt <= upper + 1e-12)).all()
+    # a joint at its limit pushed further out is dropped instead of stopping every joint
+    scaled, factor = rescale_to_limits(np.array([0.3, 2.0]), np.array([0.0, 1.0]), -np.ones(2), np.ones(2),
+                                       np.ones(2), dt)
+    assert_close(scaled, [0.3, 0.0], 1e-12, "at the upper limit, pushed up")
+
+
+def test_pid_states_are_separate_and_saturation_freezes_the_integral():
+    left, right = PID(PIDConfig(kp=1, ki=1, kd=0, max_speed=10)), PID(PIDConfig(kp=1, ki=1, kd=0, max_speed=10))
+    for _ in range(10):
+        left(np.array([0.1, 0, 0]), 0.1)
+    assert_close(right(np.array([0.0, 0.2, 0]), 0.1), [0, 0.2 + 0.02, 0], 1e-12, "the other hand's history leaks")
+    capped = PID(PIDConfig(kp=100, ki=1, kd=0, max_speed=2))
+    command = capped(np.array([1.0, 0, 0]), 0.1)
+    assert_close(np.linalg.norm(command), 2.0, 1e-12, "command norm capped")
+    assert_close(capped.integral, np.zeros(3), 0, "no wind-up while saturated")
+
+
+def test_point_robot_is_pushed_straight_away():
+    """A point on a prismatic 3-axis 'robot' (its Jacobian is the identity) in front of a ball."""
+    kinematics = _PointRobot()
+    controller = Controller(kinematics, {}, [Obstacle("ball", Ball(), "point", ())], -np.ones(3) * 9,
+                            np.ones(3) * 9, np.ones(3) * 100, RepulsionConfig(kappa=0.2, v_bar=1.0))
+    step = controller.step(np.array([0.15, 0, 0]), {})
+    assert step.reason == ""
+    assert_close(step.qdot, [0.75, 0, 0], 1e-6, "J = I: the joint velocity is the push")
+    assert_close(step.min_distance, 0.05, 1e-6, "nearest distance")
+
+
+class _PointRobot:
+    joint_names = ("x", "y", "z")
+
+    def __call__(self, q):
+        return {"point": (torch.tensor(np.asarray(q, dtype=np.float64)[None]), torch.eye(3, dtype=torch.float64)[None])}
+
+
+@pytest.fixture
+def two_link(two_link_urdf):
+    body = ArticulatedBody(BodySpec(str(two_link_urdf)))
+    points = {"arm": on_links(body, ("fore", "upper"), 24, seed=1),
+              "tip": PointsOfInterest(("fore",), np.array([[0.5, 0.0, 0.05]]))}
+    return body, PointKinematics(body.chain, ("shoulder", "elbow"), points)
+
+
+def test_jacobian_transpose_step_is_the_energy_descent_in_joint_space(two_link):
+    """Eq. 6-8: sum_i J_i^T x_i with x_i = -grad_x E equals -dE/dq of the points' total energy (finite
+    differences), for a planar arm next to a ball."""
+    body, kinematics = two_link
+    ball = Ball(centre=(0.55, 0.35, 0.55), radius=0.1)
+    repulsion = RepulsionConfig(kappa=0.4, v_bar=1.0)
+    controller = Controller(kinematics, {}, [Obstacle("ball", ball, "arm", ())], body.limits[:, 0],
+                            body.limits[:, 1], np.full(2, 1e6), repulsion)
+    q = np.array([0.3, 0.4])
+    step = controller.step(q, {})
+
+    def total_energy(q):
+        x = kinematics(q)["arm"][0].float()
+        return float(energy(ball.distance(x)[0], repulsion).double().sum())
+
+    h = 1e-4
+    numeric = [-(total_energy(q + h * e) - total_energy(q - h * e)) / (2 * h) for e in np.eye(2)]
+    assert abs(numeric[0]) > 1e-3, "the test must put the arm within kappa of the ball"
+    assert_close(step.qdot, numeric, 0.01 * np.abs(numeric).max(), "J^T step vs -dE/dq (float32 distances)")
+
+
+def test_the_pid_pulls_the_tip_to_its_target(two_link):
+    body, kinematics = two_link
+    controller = Controller(kinematics, {"tip": "tip"}, [], body.limits[:, 0], body.limits[:, 1], np.full(2, 2.0))
+    target = kinematics(np.array([0.6, 0.8]))["tip"][0][0].numpy()
+    q = np.array([0.0, 0.2])
+    for _ in range(600):  # 10 s at 60 Hz, integrating the command exactly
+        q = np.clip(q + controller.step(q, {"tip": target}).qdot / 60, body.limits[:, 0], body.limits[:, 1])
+    assert np.linalg.norm(kinematics(q)["tip"][0][0].numpy() - target) < 0.01  # from 0.8 m
+    speeds = [np.abs(controller.step(q, {"tip": target}).qdot).max() for _ in range(2)]
+    assert max(speeds) < 0.05, f"still moving at {max(speeds):.3g} rad/s: the gains chatter"
+
+
+def test_fail_safe_stops_on_nan_out_of_limit_q_and_a_failed_query(two_link, caplog):
+    body, kinematics = two_link
+    lower, upper = body.limits[:, 0], body.limits[:, 1]
+    broken = Controller(kinematics, {}, [Obstacle("broken", Broken(), "arm", ())], lower, upper, np.ones(2))
+    step = broken.step(np.array([0.1, 0.1]), {})
+    assert_close(step.qdot, np.zeros(2), 0, "zero velocity")
+    assert "distance server is down" in step.reason and "distance server is down" in caplog.text
+    healthy = Controller(kinematics, {"tip": "tip"}, [Obstacle("ball", Ball((2.0, 0, 0)), "arm", ())], lower, upper,
+                         np.ones(2))
+    for q in (np.array([np.nan, 0.1]), np.array([0.1, upper[1] + 0.1])):
+        step = healthy.step(q, {"tip": np.zeros(3)})
+        assert step.reason and not step.qdot.any(), f"fail-safe on q = {q}"
+    assert healthy.step(np.array([0.1, 0.1]), {"tip": np.array([np.nan, 0, 0])}).reason, "a NaN target"
+
+
+def test_obstacle_joints_must_match_the_field():
+    with pytest.raises(ValueError, match="one robot joint"):
+        Controller(_PointRobot(), {}, [Obstacle("ball", Ball(), "point", ("x",))], -np.ones(3), np.ones(3),
+                   np.ones(3))
