@@ -125,7 +125,13 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
     for (k, a), (_, b) in zip(model.net.state_dict().items(), again.net.state_dict().items()):
         assert torch.equal(a, b), k
     x = np.random.default_rng(0).normal(size=(9, 3))
-    np.testing.assert_array_equal(model.distance(x, np.zeros(2))[0], again.distance(x, np.zeros(2))[0])
+    from redsdf.model.fast import FastField
+    from redsdf.model.field import LearnedField
+
+    assert isinstance(again, FastField), "a loaded ReDSDF answers by the fused path"
+    same_path = LearnedField(again.net, again.body_name, again.joint_names, again.metadata)
+    np.testing.assert_array_equal(model.distance(x, np.zeros(2))[0], same_path.distance(x, np.zeros(2))[0])
+    assert_close(again.distance(x, np.zeros(2))[0], model.distance(x, np.zeros(2))[0], 1e-5, "fused vs autograd")
     meta = json.loads((tmp_path / "m" / "model.json").read_text())
     assert meta["centre"] == pytest.approx([0.1, -0.2, 0.3]) and meta["input"]["joint_names"] == ["j0", "j1"]
     assert again.joint_names == ("j0", "j1") and again.metadata["note"] == "x"
