@@ -144,6 +144,8 @@ class Controller:
         obstacles: the fields to keep away from, each queried by one point group.
         lower, upper: (dof,) joint position limits; max_speed (dof,) velocity limits (rad/s, m/s).
         repulsion: eq. 5-6; pid: the attractor; dt: the control period, seconds.
+        weigh_by_speed: weigh each joint's command by its speed limit over the fastest joint's (see below);
+            False gives the paper's plain Jacobian transpose.
     """
 
     LIMIT_TOLERANCE = 1e-3  # rad or m: q this close outside a limit is read at the limit (position control
@@ -151,11 +153,19 @@ class Controller:
 
     def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
                  upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
-                 pid: PIDConfig | None = None, dt: float = 1 / 60):
+                 pid: PIDConfig | None = None, dt: float = 1 / 60, weigh_by_speed: bool = True):
         self.kinematics, self.hands, self.obstacles = kinematics, dict(hands), list(obstacles)
         self.joint_names = tuple(kinematics.joint_names)
         self.lower, self.upper, self.max_speed = (np.asarray(a, dtype=np.float64) for a in (lower, upper, max_speed))
         self.repulsion, self.dt = repulsion or RepulsionConfig(), dt
+        # J^T v weighted by each joint's share of the fastest joint's speed limit. Plain J^T gives TIAGo++'s torso
+        # lift (0.07 m/s) as large a command as an arm joint (about 2 rad/s), so the one common factor of
+        # rescale_to_limits would slow every joint to the torso's pace. A positive diagonal weight keeps each
+        # term a descent direction of its energy, so the convergence of the transpose method is kept.
+        finite = np.isfinite(self.max_speed)
+        self.weights = np.ones(len(self.max_speed))
+        if weigh_by_speed and finite.any():
+            self.weights = np.where(finite, self.max_speed / self.max_speed[finite].max(), 1.0)
         self.pids = {hand: PID(pid or PIDConfig()) for hand in self.hands}
         self._field_q = [self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
@@ -231,6 +241,7 @@ class Controller:
             velocity = torch.stack(velocities).mean(dim=0).double()  # eq. 7: the mean over the group's obstacles
             jacobian = points[group][1]  # (P, 3, dof)
             qdot += torch.einsum("pkd,pk->d", jacobian, velocity).numpy()  # eq. 8: sum of J_i^T x_i
+        qdot = self.weights * qdot
         if not np.isfinite(qdot).all():
             raise ValueError("the joint velocity is not finite")
         qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)

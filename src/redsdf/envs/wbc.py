@@ -28,9 +28,9 @@ class WholeBodyTaskConfig:
     start_arm: tuple[float, ...] = (0.0, 0.0, np.pi / 2, np.pi / 2, 0.0, 0.0, 0.0)  # radians, both arms (authors)
     target_x: tuple[float, float] = (0.1, 0.6)  # metres, base frame; the authors' boxes: the arms cross
     target_y: dict | None = None  # per hand, (low, high); None: left (-0.3, 0), right (0, 0.3)
-    target_z: tuple[float, float] = (0.4, 1.2)
-    second_spread: tuple[float, float, float] = (0.1, 0.3, 0.2)  # the second hand's target: within this of the
-    # first's in x and z (uniform); y is drawn in its own box
+    target_z: tuple[float, float] = (0.6, 1.0)  # the authors': the middle of [0.4, 1.2] +- 0.2, for each hand
+    second_x: float = 0.1  # metres: the second hand's target lies within this of the first's in x ("in the
+    # vicinity of the first", IV-B); its y is drawn in its own box
     clearance: float = 0.10  # metres: targets nearer than this to the torso, base or head are rejected
     settle_s: float = 1.0  # an episode ends early once both hands have held their targets and the commanded speed
     # has stayed under settle_speed for this long: the rest of the 30 s would repeat the same still state; 0: never
@@ -92,11 +92,8 @@ class WholeBodyEnv:
         second = HANDS[1 - HANDS.index(first)]
         while True:
             one = np.array([rng.uniform(*c.target_x), rng.uniform(*c.target_y[first]), rng.uniform(*c.target_z)])
-            spread = np.asarray(c.second_spread)
-            two = one + rng.uniform(-spread, spread)
-            two[0] = np.clip(two[0], *c.target_x)
-            two[1] = rng.uniform(*c.target_y[second])
-            two[2] = np.clip(two[2], *c.target_z)
+            two = np.array([np.clip(one[0] + rng.uniform(-c.second_x, c.second_x), *c.target_x),
+                            rng.uniform(*c.target_y[second]), rng.uniform(*c.target_z)])
             if self._acceptable(one) and self._acceptable(two):
                 return {first: one, second: two}
 
