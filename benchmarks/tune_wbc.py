@@ -15,7 +15,7 @@ import json
 
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, choose_presets, format_table, run_experiment, summarise
 
-GRID = {"redsdf": [(k, v) for k in (0.1, 0.15, 0.2, 0.3) for v in (0.8, 2.0)],
+GRID = {"redsdf": [(k, v) for k in (0.05, 0.08, 0.12, 0.2) for v in (0.4, 0.8, 2.0)],
         "spheres": [(k, v) for k in (0.05, 0.1, 0.2) for v in (1.0, 2.0, 4.0)]}
 
 

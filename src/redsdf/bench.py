@@ -28,11 +28,11 @@ import numpy as np
 import torch
 
 from redsdf.model.checkpoint import load
-from redsdf.model.fast import FastQuery
+from redsdf.model.fast import FastField, FastQuery
 from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
 
 SIZES = (32, 64, 132, 256, 512, 1024, 2048, 4096)
-LATENCY_METHODS = ("fast", "fast (eager)", "autograd", "roofline", "exact mesh")
+LATENCY_METHODS = ("fast", "fast (eager)", "distance() (public, validated)", "autograd", "roofline", "exact mesh")
 
 
 def benchmark(threads: tuple[int, ...] = (1, 2), repeats: int = 200, points: int = 132, hidden: int = 512,
@@ -72,9 +72,10 @@ def benchmark(threads: tuple[int, ...] = (1, 2), repeats: int = 200, points: int
         for count in threads:
             torch.set_num_threads(count)
             query, eager = FastQuery(net), FastQuery(net, script=False)
+            public = FastField(net, "bench", tuple(f"q{k}" for k in range(net.dof)))  # what redsdf.load gives
 
             def methods(n: int) -> dict[str, Callable[[], object]]:
-                return _methods(net, query, eager, exact, _points(rng, centre, extent, n), q)
+                return _methods(net, query, eager, exact, _points(rng, centre, extent, n), q, public)
 
             result["latency"][str(count)] = _time_all(methods(points), repeats)
             growth = {}
@@ -120,7 +121,7 @@ def _points(rng: np.random.Generator, centre: np.ndarray, extent: float, n: int)
 
 
 def _methods(net: ReDSDFNet, query: FastQuery, eager: FastQuery, exact, x: torch.Tensor,
-             q: torch.Tensor) -> dict[str, Callable[[], object]]:
+             q: torch.Tensor, public: FastField) -> dict[str, Callable[[], object]]:
     """Zero-argument callables, one per method, each answering value + gradient at the points x (N, 3)."""
     q_rows = q.expand(len(x), -1)  # (N, dof), made outside the timing as a caller would hold it
     width, products = net.config.hidden, 2 * (net.config.layers - 1)
@@ -134,6 +135,7 @@ def _methods(net: ReDSDFNet, query: FastQuery, eager: FastQuery, exact, x: torch
             torch.mm(a_k, b_k, out=c_k)
 
     methods = {"fast": lambda: query(x, q), "fast (eager)": lambda: eager(x, q),
+               "distance() (public, validated)": lambda: public.distance(x, q),
                "autograd": lambda: net(x, q_rows, create_graph=False), "roofline": roofline}
     if exact is not None:
         x_np = x.numpy().astype(np.float64)

@@ -22,12 +22,20 @@ from redsdf.geometry.urdf import resolve_urdf
 CACHE = Path.home() / ".cache" / "redsdf" / "bullet"  # URDFs and hull meshes written for pybullet
 
 
-def bullet_urdf(body: ArticulatedBody, cache: Path = CACHE) -> Path:
-    """A URDF of ``body`` that pybullet loads: what the body removed is removed, its hulls added as a visual and
-    a collision of their link, mesh paths made absolute. Written once per body fingerprint, atomically."""
+def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = CACHE) -> Path:
+    """A URDF of ``body`` that pybullet loads: what the body removed is removed, its hulls added to their link,
+    mesh paths made absolute. Written once per body and collision model, atomically.
+
+    ``collision`` chooses what the simulation collides: "visual", the body's own link meshes (the ones every
+    distance model of this project is built from), decomposed into convex pieces by pybullet's V-HACD, since
+    pybullet collides moving links as convex shapes; or "urdf", the URDF's collision elements (for TIAGo++ PAL's
+    coarser collision meshes, up to about 4 cm outside the visual ones at the shoulders).
+    """
+    if collision not in ("visual", "urdf"):
+        raise InputError(f"collision must be 'visual' or 'urdf', got '{collision}'")
     source = resolve_urdf(body.spec.urdf)
     folder = cache / f"{body.name}-{body.fingerprint}"
-    path = folder / "robot.urdf"
+    path = folder / f"robot-{collision}.urdf"
     if path.is_file():
         return path
     folder.mkdir(parents=True, exist_ok=True)
@@ -42,16 +50,51 @@ def bullet_urdf(body: ArticulatedBody, cache: Path = CACHE) -> Path:
             root.remove(element)
     for mesh in root.iter("mesh"):
         mesh.set("filename", resolve_package_uri(mesh.get("filename"), source.parent))
+    links = {e.get("name"): e for e in root.findall("link")}
     for link, hull in body.hull_meshes.items():
-        file = folder / f"{link}_hull.obj"
-        with atomic_path(file) as tmp:
-            hull.export(str(tmp), file_type="obj")
-        element = next(e for e in root.findall("link") if e.get("name") == link)
-        for tag in ("visual", "collision"):
-            shape = ET.SubElement(element, tag)
-            ET.SubElement(ET.SubElement(shape, "geometry"), "mesh", filename=str(file))
+        _add_mesh(links[link], "visual", _export(hull, folder / f"{link}_hull.obj"))
+        if collision == "urdf":
+            _add_mesh(links[link], "collision", _export(hull, folder / f"{link}_hull.obj"))
+    if collision == "visual":
+        for name, element in links.items():
+            for old in element.findall("collision"):
+                element.remove(old)
+            if name in body.link_names:
+                mesh = body.links[body.link_names.index(name)].as_mesh()
+                _add_mesh(element, "collision", _convex_pieces(mesh, folder / f"{name}_pieces.obj"))
     write_text(path, ET.tostring(root, encoding="unicode"))
     return path
+
+
+def _export(mesh, file: Path) -> Path:
+    with atomic_path(file) as tmp:
+        mesh.export(str(tmp), file_type="obj")
+    return file
+
+
+def _add_mesh(link: ET.Element, tag: str, file: Path) -> None:
+    shape = ET.SubElement(link, tag)
+    ET.SubElement(ET.SubElement(shape, "geometry"), "mesh", filename=str(file))
+
+
+def _convex_pieces(mesh, file: Path) -> Path:
+    """``mesh`` decomposed into convex pieces by V-HACD, as one OBJ of several objects (pybullet makes a compound
+    shape of them). The settings keep pieces within a few millimetres of the mesh at about a second per link."""
+    import pybullet
+
+    if file.is_file():
+        return file
+    source = _export(mesh, file.with_suffix(".in.obj"))
+    with atomic_path(file) as tmp:
+        client = pybullet.connect(pybullet.DIRECT)
+        try:
+            pybullet.vhacd(str(source), str(tmp), str(file.with_suffix(".log")), resolution=50_000, concavity=0.005,
+                           maxNumVerticesPerCH=64, physicsClientId=client)
+        finally:
+            pybullet.disconnect(client)
+    source.unlink()
+    file.with_suffix(".log").unlink(missing_ok=True)
+    return file
 
 
 def _links_without_geometry_between(root: ET.Element, kept: set[str]) -> set[str]:
@@ -79,18 +122,20 @@ class BulletRobot:
 
     ``step(q_target)`` drives the joints of ``joint_names`` to q_target by pybullet's position control over
     ``substeps`` physics steps; every other movable joint is held where ``reset`` put it. Self-contacts are
-    reported between links that are not adjacent: links joined by one movable joint (through links without
-    collision geometry) and links rigidly fixed together cannot collide in a way control could change, and
-    pybullet ignores them here; every other pair counts.
+    reported between links that are not adjacent: links joined by one controlled joint (through links without
+    collision geometry) and links held rigidly together (by fixed or uncontrolled joints: a caster on the base)
+    cannot collide in a way control could change, and pybullet ignores them here; every other pair counts.
 
     Args:
         body: the articulated body the URDF is written from (``bullet_urdf``).
         joint_names: the controlled joints, in the order of q.
         dt: the control period, seconds (paper IV-B: 60 Hz).
         substeps: physics steps per control period (the authors': 4, at 240 Hz).
+        collision: what collides, "visual" or "urdf" (``bullet_urdf``).
     """
 
-    def __init__(self, body: ArticulatedBody, joint_names: tuple[str, ...], dt: float = 1 / 60, substeps: int = 4):
+    def __init__(self, body: ArticulatedBody, joint_names: tuple[str, ...], dt: float = 1 / 60, substeps: int = 4,
+                 collision: str = "visual"):
         import pybullet
 
         self.p = pybullet
@@ -98,8 +143,8 @@ class BulletRobot:
         self.dt, self.substeps = dt, substeps
         pybullet.setTimeStep(dt / substeps, physicsClientId=self.client)
         pybullet.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        self.robot = pybullet.loadURDF(str(bullet_urdf(body)), useFixedBase=True, flags=pybullet.URDF_USE_SELF_COLLISION,
-                                       physicsClientId=self.client)
+        self.robot = pybullet.loadURDF(str(bullet_urdf(body, collision)), useFixedBase=True,
+                                       flags=pybullet.URDF_USE_SELF_COLLISION, physicsClientId=self.client)
         self.link_names: dict[int, str] = {-1: self._call("getBodyInfo", self.robot)[0].decode()}
         self.joint_index: dict[str, int] = {}
         self._parent: dict[int, int] = {}
@@ -128,8 +173,10 @@ class BulletRobot:
         """Turn off contacts between adjacent and rigidly joined links (see the class docstring)."""
         with_shape = {k for k in self.link_names if self._call("getCollisionShapeData", self.robot, k)}
 
-        def rigid_root(k: int) -> int:  # the link that k moves with: up through fixed joints
-            while k != -1 and not self._movable[k]:
+        controlled = set(self._controlled)
+
+        def rigid_root(k: int) -> int:  # the link that k moves with: up through joints that do not move here
+            while k != -1 and k not in controlled:
                 k = self._parent[k]
             return k
 

@@ -22,6 +22,8 @@ class WholeBodyTaskConfig:
     control_hz: float = 60.0  # IV-B
     episode_s: float = 30.0  # IV-B
     substeps: int = 4  # physics steps per control step (authors: 240 Hz)
+    collision: str = "visual"  # what collides in the simulation: the link meshes every distance model is built
+    # from ("visual", convex pieces by V-HACD) or the URDF's collision meshes ("urdf"; PAL's, coarser)
     success_radius: float = 0.03  # metres: a hand within this of its target has reached it (IV-B)
     success_steps: int = 10  # consecutive steps both hands must hold it for the reach time (authors)
     start_torso: float = 0.0  # metres (authors)
@@ -69,7 +71,8 @@ class WholeBodyEnv:
         self.joint_names = JOINTS
         chain = self.body.chain.restricted(list(self.body.link_names), JOINTS)
         self.lower, self.upper = chain.lower, chain.upper
-        self.robot = BulletRobot(self.body, JOINTS, dt=self.config.dt, substeps=self.config.substeps)
+        self.robot = BulletRobot(self.body, JOINTS, dt=self.config.dt, substeps=self.config.substeps,
+                                 collision=self.config.collision)
         self.hand_frames = {side: self.body.frame_offset(f"hand_{side}_grasping_frame") for side in HANDS}
         self.targets: dict[str, np.ndarray] = {}
 

@@ -141,7 +141,8 @@ def run_experiment(config: WholeBodyExperimentConfig, out: str | os.PathLike, wo
     _check_setup(out, setup)
     done = _read_records(out / EPISODES_FILE)
     wanted = [(m, config.seed + k) for k in range(config.episodes) for m in config.methods]
-    pending = [(setup, m, s) for m, s in wanted if (m, s) not in done]
+    # the first seed's episodes keep their per-step trace, for the distance-over-time plot
+    pending = [(setup, m, s, s == config.seed) for m, s in wanted if (m, s) not in done]
     bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
     with open(out / EPISODES_FILE, "a") as log:
@@ -289,7 +290,7 @@ def run_and_report(config: WholeBodyExperimentConfig, out: str | os.PathLike, wo
     report.write_summary(summary, table, out, config.to_dict())
     if pictures:
         report.plot_distributions(records, out / "distributions.png")
-        traced = {m: traced_episode(config, m, config.seed)[0] for m in config.methods if m != "none"}
+        traced = {r["method"]: r for r in records if r["seed"] == config.seed and r["method"] != "none"}
         if traced:
             report.plot_nearest_distance(traced, out / "nearest_distance.png")
         shown = next((m for m in config.methods if m.startswith("redsdf")), config.methods[0])
