@@ -154,3 +154,15 @@ def test_obstacle_joints_must_match_the_field():
     with pytest.raises(ValueError, match="one robot joint"):
         Controller(_PointRobot(), {}, [Obstacle("ball", Ball(), "point", ("x",))], -np.ones(3), np.ones(3),
                    np.ones(3))
+
+
+def test_control_knows_no_simulator():
+    """control/ reads the Field contract and geometry only: no pybullet, no environment, no pictures."""
+    import subprocess
+    import sys
+
+    code = ("import sys, redsdf.control.apf, redsdf.control.poi; "
+            "print([m for m in ('pybullet', 'redsdf.envs', 'redsdf.experiments', 'matplotlib') "
+            "if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

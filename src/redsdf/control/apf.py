@@ -167,6 +167,7 @@ class Controller:
         if weigh_by_speed and finite.any():
             self.weights = np.where(finite, self.max_speed / self.max_speed[finite].max(), 1.0)
         self.pids = {hand: PID(pid or PIDConfig()) for hand in self.hands}
+        self._last_fault = ""
         self._field_q = [self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
                            for o in self.obstacles]
@@ -198,10 +199,13 @@ class Controller:
             step = self._step(q, targets)
         except Exception as exc:  # the fail-safe: any fault stops the robot, the loop goes on
             reason = f"{type(exc).__name__}: {exc}"
-            log.warning("control step stopped the robot: %s", reason)
+            if reason != self._last_fault:  # once per fault, not 60 times a second
+                log.warning("control step stopped the robot: %s", reason)
+            self._last_fault = reason
             return ControlStep(np.zeros(len(self.joint_names)), reason=reason,
                                step_ms=(time.perf_counter() - start) * 1e3)
         step.step_ms = (time.perf_counter() - start) * 1e3
+        self._last_fault = ""
         return step
 
     def _checked(self, q: np.ndarray) -> np.ndarray:
