@@ -105,6 +105,8 @@ def test_summary_and_preset_choice_follow_their_definitions():
     assert summary["redsdf:0.1:1"]["smoothness"][0] == 1.0, "smoothness over collision-free episodes only"
     assert summary["redsdf:0.3:1"]["final_error_cm"][0] == pytest.approx(3.0)
     assert choose_presets(summary) == {"redsdf": {"task": "redsdf:0.1:1", "cautious": "redsdf:0.3:1"}}
+    weaker = summarise(records + [record("redsdf:0.05:1", False, False, 0.2, 1.0)])
+    assert choose_presets(weaker)["redsdf"]["cautious"] == "redsdf:0.3:1", "cautious repels at least as strongly"
 
 
 def test_every_method_parses_and_a_wrong_one_is_named():

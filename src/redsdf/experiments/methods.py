@@ -23,12 +23,14 @@ from redsdf.envs.wbc import HANDS, JOINTS
 
 DISTANCES = ("redsdf", "spheres", "exact")
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
-# Chosen by `redsdf wbc-tune` on seeds 100000 and up (the evaluation uses 0 and up): "task" is the setting with
-# the most successes, "cautious" the one with the most successes among those without a collision (README).
+# Chosen by benchmarks/tune_wbc.py on 12 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
+# `choose_presets`: "task" the most successful setting, "cautious" the most successful of the fewest collisions
+# among the settings that repel at least as strongly; the table is docs/wbc_tuning.md. The exact distance takes
+# redsdf's presets, so the two differ only in their distances.
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
-    "redsdf": {"task": RepulsionConfig(kappa=0.12, v_bar=0.8), "cautious": RepulsionConfig(kappa=0.2, v_bar=1.5)},
-    "spheres": {"task": RepulsionConfig(kappa=0.2, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.3, v_bar=3.0)},
-    "exact": {"task": RepulsionConfig(kappa=0.12, v_bar=0.8), "cautious": RepulsionConfig(kappa=0.2, v_bar=1.5)},
+    "redsdf": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
+    "spheres": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.1, v_bar=2.0)},
+    "exact": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
 }
 METHODS = ("none",) + tuple(f"{d}-{p}" for p in ("task", "cautious") for d in DISTANCES)
 TABLE_METHODS = ("none", "spheres-task", "redsdf-task", "spheres-cautious", "redsdf-cautious", "exact-task",
