@@ -130,3 +130,21 @@ def test_wbc_command_end_to_end(tmp_path, capsys):
     assert main(["wbc", "--episodes", "1", "--methods", "bogus", "--out", str(tmp_path / "bad")]) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and "unknown method 'bogus'" in error[0]
+
+
+def test_simulated_contacts_agree_with_the_exact_mesh_check(env):
+    """The simulation collides convex pieces of the same link meshes the distance models are built from: over random
+    configurations its verdict matches the exact mesh self-collision check (ArticulatedBody.collisions) nearly
+    always (pieces are within a few millimetres of the meshes, the check flags penetrations over 2 mm)."""
+    body, robot = env.body, env.robot
+    rng = np.random.default_rng(11)
+    verdicts = []
+    for q in rng.uniform(env.lower, env.upper, size=(24, len(JOINTS))):
+        robot.reset(q)
+        robot.p.performCollisionDetection(physicsClientId=robot.client)
+        full = body.default_q.copy()
+        full[[body.joint_names.index(n) for n in JOINTS]] = q
+        meshes = [p for p in body.collisions(full) if tuple(sorted(p)) not in robot.exempt]
+        verdicts.append((bool(robot.contacts()), bool(meshes)))
+    assert sum(a == b for a, b in verdicts) >= 22, verdicts
+    assert sum(b for _, b in verdicts) >= 3, "the sample must hold some collisions to compare"
