@@ -148,3 +148,4 @@ def test_simulated_contacts_agree_with_the_exact_mesh_check(env):
         verdicts.append((bool(robot.contacts()), bool(meshes)))
     assert sum(a == b for a, b in verdicts) >= 22, verdicts
     assert sum(b for _, b in verdicts) >= 3, "the sample must hold some collisions to compare"
+
