@@ -29,7 +29,7 @@ def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = 
     ``collision`` chooses what the simulation collides: "visual", the body's own link meshes (the ones every
     distance model of this project is built from), decomposed into convex pieces by pybullet's V-HACD, since
     pybullet collides moving links as convex shapes; or "urdf", the URDF's collision elements (for TIAGo++ PAL's
-    coarser collision meshes, up to about 4 cm outside the visual ones at the shoulders).
+    coarser collision meshes, outside the visual ones, most at the shoulders).
     """
     if collision not in ("visual", "urdf"):
         raise InputError(f"collision must be 'visual' or 'urdf', got '{collision}'")
