@@ -78,6 +78,7 @@ class WholeBodyControllers:
         self.arm_points = {f"{side}_arm": on_links(body, tuple(p.format(side=side) for p in self.poi.links),
                                                   self.poi.per_arm, seed=self.poi.seed) for side in HANDS}
         self._obstacles: dict[str, tuple[dict, list[Obstacle]]] = {}
+        self.arm_kinematics = PointKinematics(body.chain, JOINTS, self.arm_points)  # both arms' points, for pictures
 
     def controller(self, method: str) -> Controller:
         distance, repulsion = parse_method(method)
@@ -137,5 +138,4 @@ class WholeBodyControllers:
 
 def arm_points_world(controllers: WholeBodyControllers, q: np.ndarray) -> np.ndarray:
     """(132, 3) metres: both arms' points of interest at q (15,), for pictures."""
-    kinematics = PointKinematics(controllers.body.chain, JOINTS, controllers.arm_points)
-    return np.concatenate([p[0].numpy() for p in kinematics(q).values()])
+    return np.concatenate([p[0].numpy() for p in controllers.arm_kinematics(q).values()])
