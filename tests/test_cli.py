@@ -225,9 +225,12 @@ def test_eval_writes_a_report_with_the_three_bands(capsys, work, model, box_mesh
             (band, report[band])
     assert 0 <= report["near"]["sign_accuracy"] <= 1, report["near"]
     assert np.isfinite(report["far"]["relative_error"]) and report["far"]["relative_error"] >= 0, report["far"]
-    assert sum(report[b]["points"] for b in ("near", "mid", "far")) == report["all"]["points"] == 2000
+    # --points 1000: 1000 near, 500 mid, 500 in the far ball and 250 beyond it (every one of them far)
+    assert sum(report[b]["points"] for b in ("near", "mid", "far")) == report["all"]["points"] == 2250
+    assert report["far_over_5r"]["points"] == 250  # exactly the shell beyond the ball of 5 r
+    assert 0 <= report["dangerous_misses"]["share"] <= 1 and report["near"]["gradient_norm_mean"] > 0
     # The bands partition the points: the overall MAE is their point-weighted mean.
-    weighted = sum(report[b]["mae_mm"] * report[b]["points"] for b in ("near", "mid", "far")) / 2000
+    weighted = sum(report[b]["mae_mm"] * report[b]["points"] for b in ("near", "mid", "far")) / 2250
     assert abs(weighted - report["all"]["mae_mm"]) < 1e-9 * report["all"]["mae_mm"], (weighted, report["all"])
     # --points 1000 means 1000 near, 500 mid and 500 far query points; the library gives the same numbers.
     expected = evaluate(redsdf.load(model), load_body(box_mesh),

@@ -18,6 +18,9 @@ CASES = {  # name: (config, dof)
     "branch-from-last": (ReDSDFConfig(**SMALL, branch_from=3), 2),
     "no-blend": (ReDSDFConfig(**SMALL, blend=False), 2),
     "raw-inputs": (ReDSDFConfig(**SMALL, normalise_inputs=False), 2),
+    "blend-in-metres": (ReDSDFConfig(**SMALL, blend_units="metres", rho_low=0.5, rho_high=1.5), 2),
+    "no-radial-prior": (ReDSDFConfig(**SMALL, radial_prior=False), 2),
+    "no-blend-no-prior": (ReDSDFConfig(**SMALL, blend=False, radial_prior=False), 1),
     "two-layers": (ReDSDFConfig(hidden=16, layers=2, branch=4, branch_from=2), 4),
 }
 CENTRE = np.array([0.1, -0.2, 0.3])
@@ -30,17 +33,18 @@ def _net(config: ReDSDFConfig, dof: int, seed: int = 0) -> ReDSDFNet:
     with torch.no_grad():
         for name, p in net.named_parameters():  # about unit activations, biases that move the ReLU kinks
             p.normal_(0.0, 0.3 if name.endswith("bias") else 1.5 / p.shape[-1] ** 0.5)
-        net.branch[2].bias[0] += 3.0  # alpha about 4 / m: s runs from about 0 at x_c to 1 far away
+        net.branch[2].bias[0] += 3.0  # alpha about 4 per unit: s runs from about 0 at x_c to 1 far away
     net.set_frame(CENTRE, 0.5, -np.linspace(1, 2, dof), np.linspace(0.5, 3, dof))
     return net.eval()
 
 
 def _points(n: int, seed: int = 0) -> torch.Tensor:
-    """(n, 3) float32 metres: x_c itself, points within 1 mm of it, 0..3 m (through the blend), and 100 m away."""
+    """(n, 3) float32 metres: x_c itself, points within 1 mm of it, 0..6 m (through the blend, whose rho is 0.5 to
+    1.5 m in metres and 2.5 to 5 m in units of the length 0.5 m), and 100 m away."""
     rng = np.random.default_rng(seed)
     direction = rng.normal(size=(n, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    radius = np.concatenate([[0.0], rng.uniform(0, 1e-3, n // 8), rng.uniform(0, 3, n - 1 - 2 * (n // 8)),
+    radius = np.concatenate([[0.0], rng.uniform(0, 1e-3, n // 8), rng.uniform(0, 6, n - 1 - 2 * (n // 8)),
                              np.full(n // 8, 100.0)])
     return torch.tensor(CENTRE + direction * radius[:, None], dtype=torch.float32)
 
@@ -85,13 +89,16 @@ def test_agrees_with_autograd_for_one_configuration_per_point(case):
         torch.testing.assert_close(query.value(x, q), reference.distance, rtol=1e-4, atol=1e-5)
 
 
-def test_the_blend_is_exercised():
+@pytest.mark.parametrize("name", ["small-dof3", "blend-in-metres"])
+def test_the_blend_is_exercised(name):
     """The random networks above must reach both ends of the blend, or the agreement tests say little."""
-    net = _net(*CASES["small-dof3"])
+    net = _net(*CASES[name])
     x = _points(96)
-    _, alpha, rho = (t.detach() for t in net.blend(x, _configurations(net, len(x))))
+    q = _configurations(net, len(x))
+    _, alpha, rho, _ = (t.detach() for t in net.blend(x, q))
+    s = net.blend_weight(x, q)
     radius = torch.linalg.vector_norm(x - net.centre, dim=1)
-    s = torch.sigmoid(alpha * (radius - rho))
+    torch.testing.assert_close(s, torch.sigmoid(alpha * (radius / float(net.blend_scale) - rho)))
     assert s.min() < 0.1 and s.max() > 0.9 and ((s > 0.2) & (s < 0.8)).sum() >= 5, (s.min(), s.max())
     assert alpha.std() > 0.01 and rho.std() > 0.01, "alpha and rho must vary with x"
 

@@ -110,12 +110,41 @@ def test_normal_loss_reaches_network_weights():
     assert first is not None and first.abs().sum() > 0
 
 
-def test_rho_regulariser_is_squared():
-    out = _model().net(torch.randn(10, 3), torch.zeros(10, 0))
-    terms = redsdf_loss(out, out.distance, torch.nn.functional.normalize(out.gradient, dim=1), torch.ones(10),
-                        LossConfig(gamma=0.02, normal_weight=0.0))
-    assert_close(float(terms["rho"]), float((out.rho ** 2).mean()), 1e-7, "rho term")
-    assert (out.rho > 0.5).all() and (out.rho < 1.5).all() and (out.alpha > 0).all()
+def test_rho_penalty_in_metres_is_the_papers_and_in_body_units_vanishes_at_the_floor():
+    x = torch.randn(10, 3)
+    for units, low, high, penalty in (("metres", 0.5, 1.5, lambda rho: rho ** 2),
+                                      ("body", 5.0, 10.0, lambda rho: (rho - 5.0) ** 2)):
+        config = ReDSDFConfig(hidden=32, layers=3, branch=8, blend_units=units, rho_low=low, rho_high=high)
+        out = _model(config=config).net(x, torch.zeros(10, 0))
+        terms = redsdf_loss(out, out.distance, torch.nn.functional.normalize(out.gradient, dim=1), torch.ones(10),
+                            LossConfig(gamma=0.02, normal_weight=0.0))
+        assert_close(float(terms["rho"]), float(penalty(out.rho).mean()), 1e-6, f"rho penalty in {units}")
+        assert (out.rho > low).all() and (out.rho < high).all() and (out.alpha > 1.0).all()
+
+
+def test_untrained_blend_is_off_on_the_body_and_on_far_away():
+    """In body units a new network starts with s ~ 0 within the bounding sphere and s ~ 1 at 20 radii (r = 0.5 m)."""
+    net = _model().net
+    direction = torch.nn.functional.normalize(torch.randn(200, 3), dim=1)
+    centre = net.centre
+    for radii, low, high in ((0.0, 0.0, 1e-3), (1.0, 0.0, 1e-3), (20.0, 0.999, 1.0)):
+        x = centre + direction * 0.5 * radii
+        s = net.blend_weight(x, torch.zeros(200, 0))
+        assert (s >= low).all() and (s <= high).all(), (radii, s.min(), s.max())
+
+
+def test_gradient_rows_give_the_same_numbers_for_fewer_rows():
+    net = _model(dof=2).net.train()
+    x, q = torch.randn(40, 3), torch.rand(40, 2)
+    full = net(x, q)
+    part = net(x, q, gradient_rows=15)
+    assert part.gradient.shape == (15, 3) and part.distance.shape == (40,)
+    torch.testing.assert_close(part.distance, full.distance)
+    torch.testing.assert_close(part.gradient, full.gradient[:15])
+    part.distance.sum().backward()  # the rows without a gradient still train the weights
+    assert net.hidden[0].weight.grad.abs().sum() > 0
+    none = net(x, q, gradient_rows=0)
+    assert none.gradient.shape == (0, 3)
 
 
 def test_checkpoint_round_trip_is_exact(tmp_path):

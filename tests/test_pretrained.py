@@ -17,7 +17,7 @@ def test_shipped_model_matches_its_report(name):
     body = demo_body(name)
     assert model.body_name == name and meta["body"]["fingerprint"] == body.fingerprint
     report = evaluate(model, body, config=EvalConfig(near_points=4000, mid_points=2000, far_points=2000,
-                                                     chamfer_resolution=0, seed=3))
+                                                     chamfer_resolution=0, seed=3, beyond_points=0))
     recorded = meta["evaluation"]
     # Fresh points, fewer of them: within 30 % of the recorded figures.
     assert report["near"]["mae_mm"] < 1.3 * recorded["near"]["mae_mm"], (report["near"], recorded["near"])
@@ -36,7 +36,7 @@ def test_shipped_articulated_model_matches_its_report(name):
     assert body.fingerprint == meta["body"]["fingerprint"] and model.joint_names == body.joint_names
     configs, _ = sample_configurations(body, 6, seed=[5, 1_000_003])  # held out, and not the report's
     report = evaluate_configurations(model, body, configs, EvalConfig(near_points=6000, mid_points=1500,
-                                                                      far_points=1500, chamfer_resolution=0, seed=3))
+                                                                      far_points=1500, chamfer_resolution=0, seed=3, beyond_points=0))
     recorded = meta["evaluation"]
     # Six fresh configurations against the report's 200: within 50 % of its figures.
     assert report["near"]["mae_mm"] < 1.5 * recorded["near"]["mae_mm"], (report["near"], recorded["near"])

@@ -35,9 +35,10 @@ class Augmented:
         return Augmented(self.x[rows], self.distance[rows], self.normal[rows], self.weight[rows], self.source[rows])
 
 
-def along_normals(points: np.ndarray, normals: np.ndarray, levels: np.ndarray) -> Augmented:
+def along_normals(points: np.ndarray, normals: np.ndarray, levels: np.ndarray, reject: bool = True) -> Augmented:
     """Move every surface point along its normal to every level; keep a moved point only where its closest
-    surface point is still the one it started from.
+    surface point is still the one it started from (all of them with ``reject=False``, for rows that are then
+    labelled with the exact distance, where crossing the medial axis does no harm).
 
     The rejection removes points that crossed the medial axis (deep inside thin parts, or into a
     concavity), whose target distance would be wrong. Each kept row is weighted by M / M_s, where M_s
@@ -59,8 +60,8 @@ def along_normals(points: np.ndarray, normals: np.ndarray, levels: np.ndarray) -
     count = len(points)
     moved = points[None, :, :] + levels[:, None, None] * normals[None, :, :]  # (M, P, 3)
     source = np.broadcast_to(np.arange(count), (len(levels), count))
-    _, nearest = cKDTree(points).query(moved.reshape(-1, 3), workers=-1)
-    accepted = (nearest == source.reshape(-1)) | (np.repeat(levels, count) == 0.0)
+    nearest = cKDTree(points).query(moved.reshape(-1, 3), workers=-1)[1] if reject else source.reshape(-1)
+    accepted = (nearest == source.reshape(-1)) | (np.repeat(levels, count) == 0.0) | (not reject)
     kept_per_point = np.bincount(source.reshape(-1)[accepted], minlength=count)
     weight_per_point = len(levels) / np.maximum(kept_per_point, 1)
     src = source.reshape(-1)[accepted]
@@ -71,6 +72,21 @@ def along_normals(points: np.ndarray, normals: np.ndarray, levels: np.ndarray) -
         weight=weight_per_point[src],
         source=src,
     )
+
+
+def exact_labels(body, rows: Augmented, chunk: int = 200_000) -> Augmented:
+    """``rows`` with each off-surface row's distance and normal replaced by the exact signed distance to ``body``
+    and its gradient (unit); rows on the surface (target 0) keep their sampled normal, where the exact gradient's
+    side is a matter of rounding. ``body`` is a Body (static) in the rows' frame."""
+    from redsdf.geometry.exact import ExactDistance
+
+    exact = ExactDistance(body)
+    distance, normal = rows.distance.copy(), rows.normal.copy()
+    off = np.flatnonzero(rows.distance != 0)
+    for start in range(0, len(off), chunk):
+        part = off[start:start + chunk]
+        distance[part], normal[part] = exact(rows.x[part])
+    return Augmented(rows.x, distance, normal, rows.weight, rows.source)
 
 
 def downsample(rows: Augmented, fraction: float, seed: int = 0) -> Augmented:

@@ -21,8 +21,14 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--patience", type=int, help="early stopping after this many epochs without improvement")
     g.add_argument("--hidden", type=int, help="width of the hidden layers (paper: 512)")
     g.add_argument("--layers", type=int, help="number of hidden layers (paper: 5)")
-    g.add_argument("--normal-weight", type=float, help="weight of the normal-alignment terms of eq. 4 (paper: 1)")
-    g.add_argument("--gamma", type=float, help="weight of rho^2 (paper: 0.02)")
+    g.add_argument("--normal-weight", type=float, help="weight of the normal term (paper: 1; default 0.01)")
+    g.add_argument("--normal-loss", choices=("signed", "paper"), help="signed: ||grad d - n||^2 (default); "
+                   "paper: eq. 4's projections, blind to the gradient's sign")
+    g.add_argument("--normal-share", type=float, help="share of each batch's rows that carry the normal term")
+    g.add_argument("--eikonal-weight", type=float, help="weight of (|grad d| - 1)^2 on those rows (default 0)")
+    g.add_argument("--gamma", type=float, help="weight of the rho penalty (paper: 0.02)")
+    g.add_argument("--select-on", choices=("near_mae", "total"), help="validation score that picks the "
+                   "checkpoint: near-surface distance error (default) or the loss")
     g.add_argument("--no-point-weights", action="store_true", help="weigh every row 1 instead of M / M_s")
     g.add_argument("--threads", type=int, help="torch threads")
     g.add_argument("--seed", type=int)
@@ -35,10 +41,12 @@ def _train_config(args, base):
     """``base`` (a TrainConfig) with the training options the user gave."""
     fields = {"epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch, "batch_size": args.batch_size,
               "lr": args.lr, "patience": args.patience, "threads": args.threads, "seed": args.seed,
-              "max_minutes": args.max_minutes, "init": args.init}
+              "max_minutes": args.max_minutes, "init": args.init, "select_on": args.select_on}
     config = replace(base, **{k: v for k, v in fields.items() if v is not None}, progress=not args.quiet)
     model = {k: v for k, v in {"hidden": args.hidden, "layers": args.layers}.items() if v is not None}
-    loss = {k: v for k, v in {"normal_weight": args.normal_weight, "gamma": args.gamma}.items() if v is not None}
+    loss = {"normal_weight": args.normal_weight, "gamma": args.gamma, "normal_loss": args.normal_loss,
+            "normal_share": args.normal_share, "eikonal_weight": args.eikonal_weight}
+    loss = {k: v for k, v in loss.items() if v is not None}
     if args.no_point_weights:
         loss["use_point_weights"] = False
     return replace(config, model=replace(config.model, **model), loss=replace(config.loss, **loss))
@@ -133,7 +141,8 @@ def cmd_train(args) -> None:
     model = train(args.data, args.out, _train_config(args, TrainConfig()))
     record = model.metadata["training"]
     if os.environ.get("RANK", "0") == "0":  # under torchrun, one process reports
-        print(f"best epoch {record['best_epoch']}, validation loss {record['best_val_loss']:.3e}; model in {args.out}")
+        print(f"best epoch {record['best_epoch']}, validation {record['selected_on']} {record['best_val_score']:.3e}; "
+              f"model in {args.out}")
 
 
 def _body_for(model, mesh: str | None):

@@ -227,6 +227,10 @@ class SurfaceDataConfig:
     views: int = 14  # sensor route: virtual depth cameras, as the authors used
     resolution: int = 256  # sensor route: pixels per side of each camera
     levels: tuple[float, ...] | None = None  # metres; None: the authors' static levels scaled to the body's size
+    labels: str = "exact"  # "level": the paper's, each row labelled with its level and its point's normal, rows
+    # past the medial axis rejected (thin parts lose their deep levels: the table's top kept -2.4 to -9.5 mm);
+    # "exact": every row kept and labelled with the exact distance and gradient, which a mesh gives for free
+    # (ArticulatedDataConfig.labels does the same for articulated bodies)
     downsample: float = 1.0  # fraction of augmented rows kept, uniformly (III-A)
     far_fraction: float = 0.2  # extra rows from radius to far_outer radii, labelled by distance to the cloud, as a
     # fraction of the augmented rows. Not in the paper (0 turns it off): without them the field between the last
@@ -237,6 +241,8 @@ class SurfaceDataConfig:
     def __post_init__(self) -> None:
         if self.route not in ("dense", "sensor"):
             raise ValueError(f"route must be 'dense' or 'sensor', got '{self.route}'")
+        if self.labels not in ("exact", "level"):
+            raise ValueError(f"labels must be 'exact' or 'level', got '{self.labels}'")
         if self.augmentation not in ("redsdf", "deepsdf", "ecomann"):
             raise ValueError(f"augmentation must be 'redsdf', 'deepsdf' or 'ecomann', got '{self.augmentation}'")
         if self.surface_points < 1:
@@ -276,14 +282,17 @@ def build_static(body, out: str | os.PathLike, config: SurfaceDataConfig | None 
 
 def _redsdf_rows(body, points: np.ndarray, normals: np.ndarray, config: SurfaceDataConfig):
     """ReDSDF's augmentation (III-A), the far-field rows, and what to record about them."""
-    from redsdf.augment import along_normals, concatenate, downsample, far_field, levels_for
+    from redsdf.augment import along_normals, concatenate, downsample, exact_labels, far_field, levels_for
 
     levels = levels_for(body.radius) if config.levels is None else np.asarray(config.levels, dtype=np.float64)
-    rows = downsample(along_normals(points, normals, levels), config.downsample, seed=config.seed)
+    exact = config.labels == "exact"
+    rows = downsample(along_normals(points, normals, levels, reject=not exact), config.downsample, seed=config.seed)
     if config.far_fraction > 0:
         far = far_field(points, body.centre, body.radius, int(config.far_fraction * len(rows)), config.far_outer,
                         seed=config.seed)
         rows = concatenate(rows, far)
+    if exact:
+        rows = exact_labels(body, rows)
     return rows, {"levels": levels.tolist()}
 
 

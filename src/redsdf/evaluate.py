@@ -23,6 +23,12 @@ class EvalConfig:
     near: float = 0.03  # band edges of |true distance|, metres
     mid: float = 0.30
     far_factor: float = 5.0  # the field is meant to hold at any scale: query out to 5 r
+    beyond_points: int | None = None  # from far_factor to beyond_factor radii, uniform in log distance (None:
+    # half of far_points)
+    beyond_factor: float = 50.0
+    sign_edges: tuple[float, ...] = (0.003, 0.01, 0.03)  # metres: sign accuracy per band of |d| between edges
+    radial_edges: tuple[float, ...] = (1.0, 3.0, 5.0)  # bounding radii: far sub-bands by ||x - x_c|| / r
+    inside_depth: float = 0.005  # metres: a point truly inside by more than this called outside is a dangerous miss
     chamfer_resolution: int = 128  # marching-cubes grid for the learned 0-level set; 0 skips Chamfer
     chamfer_points: int = 30_000
     seed: int = 1  # differs from the data seed, so the query points are not training points
@@ -32,20 +38,27 @@ class EvalConfig:
 
 
 def query_points(body: Body, config: EvalConfig) -> np.ndarray:
-    """(N, 3) metres: points near the surface, at mid range, and uniformly in the far ball."""
+    """(N, 3) metres: points near the surface, at mid range, uniformly in the far ball, and beyond it."""
     from redsdf.surface import sample_dense
 
     rng = np.random.default_rng(config.seed)
 
     def around_surface(count: int, spread: float) -> np.ndarray:
         points, _ = sample_dense(body, count, seed=int(rng.integers(2**31)))
-        direction = rng.normal(size=points.shape)
-        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        return points + direction * rng.uniform(0, spread, size=(len(points), 1))
+        return _jitter(rng, points, spread)
 
     far = _ball(rng, body.centre, config.far_factor * body.radius, config.far_points)
+    beyond = _shell(rng, body.centre, config.far_factor * body.radius, config.beyond_factor * body.radius,
+                    _beyond_count(config))
     return np.concatenate([around_surface(config.near_points, config.near),
-                           around_surface(config.mid_points, config.mid), far])
+                           around_surface(config.mid_points, config.mid), far, beyond])
+
+
+def _jitter(rng: np.random.Generator, points: np.ndarray, spread: float) -> np.ndarray:
+    """Each point moved in a random direction by a distance uniform in [0, spread] metres."""
+    direction = rng.normal(size=points.shape)
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    return points + direction * rng.uniform(0, spread, size=(len(points), 1))
 
 
 def _band(error: np.ndarray, true: np.ndarray, cosine: np.ndarray) -> dict:
@@ -54,27 +67,75 @@ def _band(error: np.ndarray, true: np.ndarray, cosine: np.ndarray) -> dict:
     angle = np.degrees(np.arccos(np.clip(cosine, -1, 1)))
     return {"points": int(len(error)), "mae_mm": float(np.abs(error).mean() * 1e3),
             "rmse_mm": float(np.sqrt((error ** 2).mean()) * 1e3), "p99_mm": float(np.quantile(np.abs(error), 0.99) * 1e3),
-            "gradient_angle_mean_deg": float(angle.mean()), "gradient_angle_median_deg": float(np.median(angle))}
+            "gradient_angle_mean_deg": float(angle.mean()), "gradient_angle_median_deg": float(np.median(angle)),
+            "relative_error": float((np.abs(error) / np.maximum(np.abs(true), 1e-9)).mean())}
 
 
 def compare(predicted: tuple[np.ndarray, np.ndarray], truth: tuple[np.ndarray, np.ndarray],
-            config: EvalConfig) -> dict:
-    """Error statistics of predicted (distance (N,), gradient (N, 3)) against the truth, per band."""
+            config: EvalConfig, radial: np.ndarray | None = None) -> dict:
+    """Error statistics of predicted (distance (N,), gradient (N, 3)) against the truth, per band.
+
+    ``radial`` (N,) is ||x - x_c|| / r, the distance from the body's centre in bounding radii; with it the far
+    points are also split into the sub-bands of ``config.radial_edges`` (and beyond the last edge).
+    Bands: near (|d| < near), mid, far (|d| >= mid); sign accuracy per band of |d| (``sign_edges``); dangerous
+    misses: the share of points truly inside by more than ``inside_depth`` that the field calls outside; mean
+    |grad d| near the surface.
+    """
     d, g = predicted
     d_true, g_true = truth
     error = d - d_true
-    g_unit = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    g_norm = np.linalg.norm(g, axis=1)
+    g_unit = g / np.maximum(g_norm[:, None], 1e-12)
     cosine = (g_unit * g_true).sum(axis=1)
     magnitude = np.abs(d_true)
     bands = {"near": magnitude < config.near, "mid": (magnitude >= config.near) & (magnitude < config.mid),
              "far": magnitude >= config.mid}
+    if radial is not None:
+        edges = list(config.radial_edges) + [np.inf]
+        for low, high in zip(edges[:-1], edges[1:]):
+            name = f"far_{low:g}_{high:g}r" if np.isfinite(high) else f"far_over_{low:g}r"
+            bands[name] = (radial >= low) & (radial < high)
     report = {name: _band(error[m], d_true[m], cosine[m]) for name, m in bands.items()}
-    far = bands["far"]
-    # Relative error only where it means something: far from the surface, where |d| is large.
-    report["far"]["relative_error"] = float((np.abs(error[far]) / np.abs(d_true[far])).mean()) if far.any() else None
+    for name in ("near", "mid"):  # a relative error near the surface divides by almost nothing
+        report[name].pop("relative_error", None)
     near = bands["near"]
     report["near"]["sign_accuracy"] = float((np.sign(d[near]) == np.sign(d_true[near])).mean()) if near.any() else None
+    report["near"]["gradient_norm_mean"] = float(g_norm[near].mean()) if near.any() else None
+    sign = {}
+    edges = [0.0, *config.sign_edges]
+    for low, high in zip(edges[:-1], edges[1:]):
+        m = (magnitude >= low) & (magnitude < high)
+        sign[f"{low * 1e3:g}-{high * 1e3:g}mm"] = float((np.sign(d[m]) == np.sign(d_true[m])).mean()) if m.any() else None
+    report["sign_accuracy_by_distance"] = sign
+    deep = d_true < -config.inside_depth
+    report["dangerous_misses"] = {"inside_points": int(deep.sum()),
+                                  "share": float((d[deep] > 0).mean()) if deep.any() else None}
     report["all"] = _band(error, d_true, cosine)
+    report["all"].pop("relative_error", None)
+    return report
+
+
+def blend_report(field: Field, body: Body, q=None, count: int = 2000, seed: int = 1) -> dict | None:
+    """The blend weight s of eq. 2 (the share of ||x - x_c|| in d): min, median and max on the surface and at 1,
+    5 and 20 bounding radii from x_c. None for a field without the blend (a baseline, the exact distance)."""
+    import torch
+
+    from redsdf.surface import sample_dense
+
+    net = getattr(field, "net", None)
+    if net is None or not hasattr(net, "blend_weight") or not net.config.blend:
+        return None
+    rng = np.random.default_rng(seed)
+    surface, _ = sample_dense(body, count, seed=seed)
+    direction = rng.normal(size=(count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    places = {"surface": surface, **{f"{k:g}r": body.centre + direction * k * body.radius for k in (1.0, 5.0, 20.0)}}
+    q_one = np.zeros(net.dof) if q is None else np.asarray(q, dtype=np.float64)
+    report = {}
+    for name, x in places.items():
+        q_rows = torch.as_tensor(np.tile(q_one, (len(x), 1)), dtype=torch.float32)
+        s = net.blend_weight(torch.as_tensor(x, dtype=torch.float32), q_rows).numpy()
+        report[name] = {"min": float(s.min()), "median": float(np.median(s)), "max": float(s.max())}
     return report
 
 
@@ -99,7 +160,11 @@ def evaluate(field: Field, body: Body, q=None, config: EvalConfig | None = None)
     x = query_points(body, config)
     truth = ExactDistance(body)(x)
     predicted = field.distance(x, q)
-    report = {"body": body.name, "config": config.to_dict(), **compare(predicted, truth, config)}
+    radial = np.linalg.norm(x - body.centre, axis=1) / body.radius
+    report = {"body": body.name, "config": config.to_dict(), **compare(predicted, truth, config, radial)}
+    blend = blend_report(field, body, q)
+    if blend is not None:
+        report["blend"] = blend
     if config.chamfer_resolution:
         try:
             report["chamfer_mm"] = chamfer_mm(field, body, q, config.chamfer_resolution, config.chamfer_points,
@@ -124,23 +189,26 @@ def evaluate_configurations(field: Field, body, configs: np.ndarray, config: Eva
     config = config or EvalConfig()
     configs = body.check_q(configs)
     per = {band: max(1, getattr(config, f"{band}_points") // len(configs)) for band in ("near", "mid", "far")}
+    per["beyond"] = _beyond_count(config) // len(configs)
     rng = np.random.default_rng(config.seed)
-    predicted, truth, near_mae = [], [], []
+    predicted, truth, near_mae, radial = [], [], [], []
     for q in tqdm(configs, desc="evaluate", unit="config", disable=not progress):
         parts = []
         for band, spread in (("near", config.near), ("mid", config.mid)):
             points, _ = sample_posed(body, q, per[band], seed=int(rng.integers(2**31)))
-            direction = rng.normal(size=points.shape)
-            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-            parts.append(points + direction * rng.uniform(0, spread, size=(len(points), 1)))
+            parts.append(_jitter(rng, points, spread))
         parts.append(_ball(rng, body.centre, config.far_factor * body.radius, per["far"]))
+        parts.append(_shell(rng, body.centre, config.far_factor * body.radius, config.beyond_factor * body.radius,
+                            per["beyond"]))
         x = np.concatenate(parts)
+        radial.append(np.linalg.norm(x - body.centre, axis=1) / body.radius)
         truth.append(body.exact(x, q))
         predicted.append(field.distance(x, q))
         error = np.abs(predicted[-1][0] - truth[-1][0])[np.abs(truth[-1][0]) < config.near]
         near_mae.append(float(error.mean() * 1e3) if len(error) else float("nan"))
     stack = lambda pairs: (np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs]))
-    report = {"body": body.name, "config": config.to_dict(), **compare(stack(predicted), stack(truth), config)}
+    report = {"body": body.name, "config": config.to_dict(),
+              **compare(stack(predicted), stack(truth), config, np.concatenate(radial))}
     near_mae = np.array(near_mae)
     worst = int(np.nanargmax(near_mae))
     report["configurations"] = {
@@ -148,6 +216,18 @@ def evaluate_configurations(field: Field, body, configs: np.ndarray, config: Eva
         "near_mae_mm_p90": float(np.nanquantile(near_mae, 0.9)), "near_mae_mm_worst": float(near_mae[worst]),
         "worst_index": worst, "worst_q": configs[worst].tolist(), "joint_names": list(body.joint_names)}
     return report
+
+
+def _beyond_count(config: EvalConfig) -> int:
+    return config.beyond_points if config.beyond_points is not None else config.far_points // 2
+
+
+def _shell(rng: np.random.Generator, centre: np.ndarray, inner: float, outer: float, count: int) -> np.ndarray:
+    """(count, 3) points between ``inner`` and ``outer`` metres from ``centre``, uniform in log distance."""
+    direction = rng.normal(size=(count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    radius = np.exp(rng.uniform(np.log(inner), np.log(outer), size=(count, 1)))
+    return centre + direction * radius
 
 
 def _ball(rng: np.random.Generator, centre: np.ndarray, radius: float, count: int) -> np.ndarray:
@@ -163,7 +243,10 @@ def format_report(report: dict) -> str:
             "|---|---|---|---|---|---|---|"]
     labels = {"near": f"|d| < {report['config']['near'] * 100:g} cm",
               "mid": f"{report['config']['near'] * 100:g} to {report['config']['mid'] * 100:g} cm",
-              "far": f"over {report['config']['mid'] * 100:g} cm", "all": "all"}
+              "far": f"over {report['config']['mid'] * 100:g} cm"}
+    labels.update({band: band[4:].replace("_", " to ").replace("over to ", "over ").replace("r", " r")
+                   for band in report if band.startswith("far_")})
+    labels["all"] = "all"
     for band, label in labels.items():
         b = report[band]
         if not b.get("points"):
@@ -178,9 +261,21 @@ def format_report(report: dict) -> str:
         lines += [f"Over {c['count']} configurations, near-band MAE per configuration: median "
                   f"{c['near_mae_mm_median']:.2f} mm, 90th percentile {c['near_mae_mm_p90']:.2f} mm, worst "
                   f"{c['near_mae_mm_worst']:.2f} mm (configuration {c['worst_index']}).", ""]
-    if report["near"].get("sign_accuracy") is not None:
-        lines.append(f"Sign accuracy within {report['config']['near'] * 100:g} cm: "
-                     f"{report['near']['sign_accuracy'] * 100:.2f} %")
+    near = report["near"]
+    if near.get("sign_accuracy") is not None:
+        by = report.get("sign_accuracy_by_distance", {})
+        split = ", ".join(f"{k}: {_percent(v)}" for k, v in by.items())
+        lines.append(f"Sign accuracy within {report['config']['near'] * 100:g} cm: {near['sign_accuracy'] * 100:.2f} %"
+                     + (f" (by |d|: {split})" if split else ""))
+    if near.get("gradient_norm_mean") is not None:
+        lines.append(f"Mean |grad d| within {report['config']['near'] * 100:g} cm: {near['gradient_norm_mean']:.3f}")
+    misses = report.get("dangerous_misses", {})
+    if misses.get("share") is not None:
+        lines.append(f"Dangerous misses (truly inside by more than {report['config']['inside_depth'] * 1e3:g} mm, "
+                     f"called outside): {misses['share'] * 100:.2f} % of {misses['inside_points']} points")
+    if "blend" in report:
+        cells = "; ".join(f"{k} {v['min']:.3g} / {v['median']:.3g} / {v['max']:.3g}" for k, v in report["blend"].items())
+        lines.append(f"Blend weight s (min / median / max): {cells}")
     if report.get("chamfer_mm") is None and "chamfer_note" in report:
         lines.append(f"Chamfer distance: none ({report['chamfer_note']})")
     elif "chamfer_mm" in report:

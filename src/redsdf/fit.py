@@ -82,7 +82,7 @@ def plan_epochs(dataset: Dataset, config: TrainConfig, minutes: float) -> int:
         start = time.perf_counter()
         rows = np.sort(rng.choice(len(dataset), size=min(config.batch_size, len(dataset)), replace=False))
         batch = batch_tensors(dataset.take(rows), dataset.configs)
-        out = net(batch["x"], batch["q"])
+        out = net(batch["x"], batch["q"], gradient_rows=round(loss_config.gradient_share * len(rows)))
         loss = loss_fn(out, batch["distance"], batch["normal"], batch["weight"], loss_config)["total"]
         optimiser.zero_grad()
         loss.backward()
@@ -140,12 +140,12 @@ def fit(source: str | os.PathLike | Body, out: str | os.PathLike, config: FitCon
 def record_evaluation(model: LearnedField, out: Path, report: dict) -> None:
     """Write eval.json and eval.md into ``out`` and the summary into the checkpoint's metadata."""
     write_report(report, out / "eval.json", out / "eval.md")
-    summary = {band: {k: v for k, v in report[band].items() if k in ("mae_mm", "rmse_mm", "relative_error",
-                                                                      "sign_accuracy", "points")}
-               for band in ("near", "mid", "far")}
-    summary["chamfer_mm"] = report.get("chamfer_mm")
-    if "configurations" in report:
-        summary["configurations"] = report["configurations"]
+    kept = ("mae_mm", "rmse_mm", "relative_error", "sign_accuracy", "points", "gradient_norm_mean")
+    summary = {band: {k: v for k, v in report[band].items() if k in kept}
+               for band in report if band in ("near", "mid", "far") or band.startswith("far_")}
+    for key in ("chamfer_mm", "configurations", "sign_accuracy_by_distance", "dangerous_misses", "blend"):
+        if key in report:
+            summary[key] = report[key]
     checkpoint.save(model, out, extra={"evaluation": summary})
 
 

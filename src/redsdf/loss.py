@@ -11,15 +11,38 @@ from redsdf.model.field import FieldOutput
 _EPS = 1e-12
 
 
+NORMAL_LOSSES = ("signed", "paper")
+
+
 @dataclass
 class LossConfig:
-    """Weights of the terms of eq. 4; defaults are the paper's."""
+    """Weights and choices of the terms of eq. 4 (III-A); where they depart from the paper, the line says why."""
 
-    gamma: float = 0.02  # weight of rho^2 (eq. 4); the authors' code used a linear gamma * rho instead
-    normal_weight: float = 0.01  # weight of ||D n||^2 + ||N grad d||^2. Eq. 4 weighs them 1, next to squared
-    # metres: a 1 degree misalignment then costs as much as a 2 cm distance error, and the distance term is
-    # drowned. Measured on the table (225 steps of 4096 rows, same data): validation MAE 68 mm at 1, 9.9 mm at 0.01
+    gamma: float = 0.02  # weight of the rho penalty (eq. 4: gamma rho^2; in body units (rho - rho_low)^2, see
+    # ReDSDFNet.blend). The authors' code used a linear gamma * rho instead
+    normal_weight: float = 0.01  # weight of the normal term. Eq. 4 weighs it 1, next to squared metres: a 1
+    # degree misalignment then costs as much as a 2 cm distance error, and the distance term is drowned.
+    # Measured on the table (225 steps of 4096 rows, same data): validation MAE 68 mm at 1, 9.9 mm at 0.01
+    normal_loss: str = "signed"  # "paper": eq. 4's ||D n||^2 + ||N grad d||^2, blind to the gradient's sign and
+    # lower for a flatter field (||N grad d||^2 shrinks with |grad d|); "signed": ||grad d - n||^2, zero only
+    # where the gradient is the outward unit normal, so it also asks for |grad d| = 1 (see docs/training.md)
+    normal_share: float = 1.0  # share of each batch's rows that carry the normal term; the others skip the
+    # double backward it needs (the step costs about in proportion)
+    eikonal_weight: float = 0.0  # weight of (|grad d| - 1)^2 on the rows that carry the normal term
     use_point_weights: bool = True  # w = M / M_s on the distance term (III-A); False: every row weighs 1
+
+    def __post_init__(self) -> None:
+        if self.normal_loss not in NORMAL_LOSSES:
+            raise ValueError(f"normal_loss must be one of {', '.join(NORMAL_LOSSES)}, got '{self.normal_loss}'")
+        if not 0 <= self.normal_share <= 1:
+            raise ValueError(f"normal_share must be in [0, 1], got {self.normal_share}")
+        if min(self.gamma, self.normal_weight, self.eikonal_weight) < 0:
+            raise ValueError("loss weights must be >= 0")
+
+    @property
+    def gradient_share(self) -> float:
+        """Share of a batch's rows whose gradient the loss needs (0: a distance-only step, no double backward)."""
+        return self.normal_share if self.normal_weight > 0 or self.eikonal_weight > 0 else 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -49,20 +72,40 @@ def redsdf_loss(out: FieldOutput, target: torch.Tensor, normal: torch.Tensor, we
     """Eq. 4, averaged over the batch (the paper sums; the mean only rescales the learning rate).
 
     Args:
-        out: the network's output for the batch (distance (N,), gradient (N, 3), rho (N,)).
+        out: the network's output for the batch (distance (N,), gradient (G, 3) of the first G rows, the rho
+            penalty (N,)).
         target: (N,) target signed distances, metres.
         normal: (N, 3) unit data normals.
         weight: (N,) point weights M / M_s.
     Returns:
-        the terms and their weighted sum under ``total``.
+        the terms and their weighted sum under ``total``; the normal and eikonal terms are means over the G rows.
     """
     w = weight if config.use_point_weights else torch.ones_like(weight)
     distance = (w * (target - out.distance).square()).mean()
-    normal_off_tangent, gradient_off_normal = normal_terms(out.gradient, normal)
-    alignment = (normal_off_tangent + gradient_off_normal).mean()
-    rho = out.rho.square().mean() if out.rho is not None else torch.zeros(())
-    total = distance + config.normal_weight * alignment + config.gamma * rho
-    return {"total": total, "distance": distance, "normal": alignment, "rho": rho}
+    total = distance
+    terms = {"distance": distance}
+    rows = len(out.gradient)
+    if rows and config.normal_weight > 0:
+        terms["normal"] = normal_term(out.gradient, normal[:rows], config.normal_loss).mean()
+        total = total + config.normal_weight * terms["normal"]
+    if rows and config.eikonal_weight > 0:
+        terms["eikonal"] = (torch.linalg.vector_norm(out.gradient, dim=1) - 1).square().mean()
+        total = total + config.eikonal_weight * terms["eikonal"]
+    if out.rho_penalty is not None:
+        terms["rho"] = out.rho_penalty.mean()
+        total = total + config.gamma * terms["rho"]
+    return {"total": total, **terms}
+
+
+def normal_term(gradient: torch.Tensor, normal: torch.Tensor, kind: str = "signed") -> torch.Tensor:
+    """(G,) per-row normal term: ``signed`` ||grad d - n||^2, or ``paper`` ||D n||^2 + ||N grad d||^2 (eq. 4).
+
+    gradient (G, 3) of the field, normal (G, 3) unit outward data normals.
+    """
+    if kind == "signed":
+        return (gradient - normal).square().sum(dim=1)
+    normal_off_tangent, gradient_off_normal = normal_terms(gradient, normal)
+    return normal_off_tangent + gradient_off_normal
 
 
 @dataclass
@@ -77,6 +120,8 @@ class DeepSDFLossConfig:
     def __post_init__(self) -> None:
         if not self.delta > 0 or not self.length > 0:
             raise ValueError(f"delta and length must be positive, got delta={self.delta}, length={self.length}")
+
+    gradient_share = 0.0  # DeepSDF's loss reads no gradient: its steps skip the backward pass for it
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -123,6 +168,11 @@ class ECoMaNNLossConfig:
         if min(weights) < 0 or not self.variance_floor > 0 or not self.gradient_floor > 0:
             raise ValueError(f"loss weights must be >= 0 and the floors > 0, got weights {weights}, "
                              f"variance_floor={self.variance_floor}, gradient_floor={self.gradient_floor}")
+
+    @property
+    def gradient_share(self) -> float:
+        """Share of a batch's rows whose gradient the loss needs: all of them, for the alignment terms."""
+        return 1.0 if self.alignment_weight > 0 else 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)

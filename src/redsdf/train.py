@@ -53,7 +53,12 @@ class TrainConfig:
     batch_size: int = 4096
     lr: float = 1e-3  # Adam (III-A); cosine-decayed to lr * final_lr_factor over the epochs
     final_lr_factor: float = 0.01
-    patience: int = 15  # early stopping: epochs without a better validation loss
+    patience: int = 15  # early stopping: epochs without a better validation score (``select_on``)
+    select_on: str = "near_mae"  # the validation score that picks the checkpoint and stops early: "near_mae",
+    # the distance error of validation rows within ``near_band`` of the surface, or "total", the loss. The loss
+    # is mostly its normal term by what varies (88 % on the first shipped table), so its best epoch was not the
+    # most accurate one
+    near_band: float = 0.03  # metres: |target| below which a validation row counts as near (EvalConfig.near)
     val_rows: int = 50_000  # validation rows evaluated each epoch (a fixed random subset)
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)  # by configuration, or by surface point (III-A)
     seed: int = 0
@@ -77,6 +82,8 @@ class TrainConfig:
             raise ValueError(f"epochs and batch_size must be positive, got {self.epochs}, {self.batch_size}")
         if abs(sum(self.split) - 1) > 1e-6 or min(self.split) <= 0:
             raise ValueError(f"split fractions must be positive and sum to 1, got {self.split}")
+        if self.select_on not in ("near_mae", "total"):
+            raise ValueError(f"select_on must be 'near_mae' or 'total', got '{self.select_on}'")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -99,17 +106,24 @@ def batch_tensors(rows: np.ndarray, configs: np.ndarray) -> dict[str, torch.Tens
             "weight": torch.from_numpy(np.ascontiguousarray(rows["weight"]))}
 
 
-def _evaluate_loss(net, batch: dict, method: Method, config, chunk: int = 16384) -> dict[str, float]:
-    """The method's loss and the distance MAE (metres) on a batch, in chunks, without a training graph."""
+def _evaluate_loss(net, batch: dict, method: Method, config, near_band: float = 0.03,
+                   chunk: int = 16384) -> dict[str, float]:
+    """The method's loss, the distance MAE (metres) and ``near_mae``, the MAE of rows with |target| < near_band
+    (metres), on a batch, in chunks, without a training graph."""
     totals: dict[str, float] = {}
     n = len(batch["x"])
+    near = batch["distance"].abs() < near_band
+    near_error = 0.0
     for start in range(0, n, chunk):
         part = {k: v[start:start + chunk] for k, v in batch.items()}
         out = net(part["x"], part["q"], create_graph=False)
         terms = method.loss_fn(out, part["distance"], part["normal"], part["weight"], config)
-        terms["mae"] = (out.distance - part["distance"]).abs().mean()
+        error = (out.distance - part["distance"]).abs()
+        terms["mae"] = error.mean()
+        near_error += float(error[near[start:start + chunk]].sum())
         for k, v in terms.items():
             totals[k] = totals.get(k, 0.0) + float(v) * len(part["x"]) / n
+    totals["near_mae"] = near_error / max(int(near.sum()), 1)
     return totals
 
 
@@ -243,26 +257,25 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
                                          out_of_time=lambda: _out_of_time(config, time.monotonic() - started, world))
         finished = last == steps  # else the time budget ran out within the epoch, after step ``last``
         net.eval()
-        val_terms = _evaluate_loss(net, val_batch, method, loss_config)
+        val_terms = _evaluate_loss(net, val_batch, method, loss_config, config.near_band)
         net.train()
         state["epoch"], state["step"] = (epoch + 1, 0) if finished else (epoch, last)
         state["seconds"] = time.monotonic() - started
         state["log"].append({"epoch": epoch + 1, "steps": last - first, "seconds": round(state["seconds"], 2),
                              "lr": scheduler.get_last_lr()[0], "train": train_terms, "val": val_terms})
-        if val_terms["total"] < state["best"]:
-            state.update(best=val_terms["total"], best_epoch=epoch + 1, since_best=0)
+        if val_terms[config.select_on] < state["best"]:
+            state.update(best=val_terms[config.select_on], best_epoch=epoch + 1, since_best=0)
             if writer:
                 checkpoint.save(model, out, extra=_training_record(dataset, split, config, state))
         elif finished:
             state["since_best"] += 1
         if writer:
             resume.save(net, optimiser, scheduler, state)
-        bar.set_postfix(loss=f"{train_terms['total']:.2e}", val_mae_mm=f"{val_terms['mae'] * 1e3:.2f}")
+            write_text(out / "training_log.json", json.dumps(state["log"], indent=1))
+        bar.set_postfix(loss=f"{train_terms['total']:.2e}", val_near_mm=f"{val_terms['near_mae'] * 1e3:.2f}")
         if not finished or _out_of_time(config, state["seconds"], world):
             break
     bar.close()
-    if writer:
-        write_text(out / "training_log.json", json.dumps(state["log"], indent=1))
     if world > 1:
         torch.distributed.barrier()  # the others read the checkpoint process 0 has just written
     return checkpoint.load(out)
@@ -297,7 +310,10 @@ def _train_epoch(net, dataset: Dataset, train_rows: np.ndarray, config: TrainCon
         picked = np.sort(train_rows[order[start:start + config.batch_size]])
         picked = picked[part[0]::part[1]]  # this process's share of the batch (all of it without DDP)
         batch = batch_tensors(dataset.take(picked), dataset.configs)
-        out = net(batch["x"], batch["q"])
+        # Rows are read in index order (fastest); the loss's gradient rows are the first ones, so shuffle first.
+        shuffle = torch.from_numpy(np.random.default_rng([config.seed, epoch, step]).permutation(len(picked)))
+        batch = {k: v[shuffle] for k, v in batch.items()}
+        out = net(batch["x"], batch["q"], gradient_rows=round(loss_config.gradient_share * len(picked)))
         terms = METHODS[config.method].loss_fn(out, batch["distance"], batch["normal"], batch["weight"], loss_config)
         optimiser.zero_grad(set_to_none=True)
         terms["total"].backward()
@@ -319,7 +335,7 @@ def _training_record(dataset: Dataset, split, config: TrainConfig, state: dict) 
     return {"training": {"data_hash": dataset.hash, "data_path": str(dataset.path), "rows": len(dataset),
                          "split_by": split.by, "train_rows": len(split.train), "val_rows": len(split.val),
                          "test_rows": len(split.test), "best_epoch": state["best_epoch"],
-                         "best_val_loss": state["best"], "seconds": round(state["seconds"], 1),
+                         "selected_on": config.select_on, "best_val_score": state["best"], "seconds": round(state["seconds"], 1),
                          "config": config.to_dict(), "torch": torch.__version__}}
 
 

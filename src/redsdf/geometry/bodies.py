@@ -120,6 +120,19 @@ def clean_part(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return mesh
 
 
+def closed_pieces(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+    """The mesh's connected pieces, each cleaned (``clean_part``), largest first.
+
+    One file or URDF visual often holds several closed pieces (a shell with a ball inside it): taken as one
+    part, the ray-parity sign of the exact distance is wrong between them and the inner surfaces are sampled as
+    if they bounded the body. As separate parts, the body is their union and an inner surface lies inside
+    another part, where sampling drops it.
+    """
+    pieces = mesh.split(only_watertight=False) if len(mesh.faces) else []
+    pieces = [clean_part(p) for p in pieces if len(p.faces) > 0]
+    return sorted((p for p in pieces if len(p.faces) > 0), key=lambda p: -len(p.faces))
+
+
 def load_mesh(path: str | os.PathLike, name: str | None = None) -> Body:
     """A static body from a mesh file (STL, OBJ, PLY, OFF, GLB...), one part per connected object in the file.
 
@@ -134,8 +147,8 @@ def load_mesh(path: str | os.PathLike, name: str | None = None) -> Body:
         loaded = trimesh.load(path, force="scene", process=False)
     except Exception as exc:  # trimesh raises many types for unreadable files
         raise MeshError(f"cannot read mesh file {path}: {exc}") from None
-    parts = [clean_part(g) for g in loaded.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0]
-    parts = [p for p in parts if len(p.faces) > 0]
+    parts = [piece for g in loaded.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0
+             for piece in closed_pieces(clean_part(g))]
     if not parts:
         raise MeshError(f"mesh file has no faces: {path}")
     return Body(name=name or path.stem, parts=tuple(parts))
@@ -180,8 +193,7 @@ def urdf_visual_parts(urdf_path: str | os.PathLike, joint_values: dict[str, floa
         transform, geometry_name = scene.graph[node]
         mesh = scene.geometry[geometry_name].copy()
         mesh.apply_transform(transform)
-        parts.append(clean_part(mesh))
-    parts = [p for p in parts if len(p.faces) > 0]
+        parts.extend(closed_pieces(clean_part(mesh)))
     if not parts:
         raise MeshError(f"URDF has no visual meshes with faces: {urdf_path}")
     return tuple(parts)

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 from torch.nn.utils.parametrizations import weight_norm
 
-from redsdf.model.field import FieldOutput
+from redsdf.model.field import FieldOutput, forward_with_gradient
 
 
 class _FramedNet(nn.Module):
@@ -64,22 +64,20 @@ class _FramedNet(nn.Module):
         """(N,) distance in metres; differentiable in x."""
         raise NotImplementedError
 
-    def forward(self, x: torch.Tensor, q: torch.Tensor, create_graph: bool | None = None) -> FieldOutput:
-        """Distance (N,) metres and its gradient (N, 3) with respect to x (by autograd); alpha and rho are None.
+    def forward(self, x: torch.Tensor, q: torch.Tensor, create_graph: bool | None = None,
+                gradient_rows: int | None = None) -> FieldOutput:
+        """Distance (N,) metres and its gradient (G, 3) with respect to x (by autograd); alpha and rho are None.
 
         Args:
             x: (N, 3) query points, metres, body base frame.
             q: (N, dof) configuration in ``joint_names`` order ((N, 0) for a static body).
             create_graph: keep the gradient differentiable, as the normal terms of a loss need (default:
                 ``self.training``). Without it the outputs are detached.
+            gradient_rows: G, the gradient of the first G rows only (default: all); the rest pay no backward.
         """
         create_graph = self.training if create_graph is None else create_graph
-        with torch.enable_grad():
-            x = x if x.requires_grad else x.detach().requires_grad_(True)
-            distance = self._distance(x, q)
-            (gradient,) = torch.autograd.grad(distance.sum(), x, create_graph=create_graph)
-        if not create_graph:
-            distance = distance.detach()
+        (distance,), gradient = forward_with_gradient(lambda a, b: (self._distance(a, b),), x, q, create_graph,
+                                                      gradient_rows)
         return FieldOutput(distance=distance, gradient=gradient)
 
     def value(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:

@@ -112,7 +112,11 @@ def load(directory: str | os.PathLike, body: str | None = None) -> LearnedField:
         raise CheckpointError(f"checkpoint {directory} models body '{body_meta.get('name')}', not '{body}'")
     try:
         arch = dict(metadata["architecture"])
-        config_type, net_type = ARCHITECTURES[arch.pop("name", "redsdf")]
+        name = arch.pop("name", "redsdf")
+        config_type, net_type = ARCHITECTURES[name]
+        if name == "redsdf":
+            arch.setdefault("blend_units", "metres")  # checkpoints from before the units existed blend in metres
+            arch.setdefault("radial_prior", False)  # ... and their f was the network's output alone
         dof = int(arch.pop("dof"))
         joint_names = tuple(metadata["input"]["joint_names"])
     except (KeyError, TypeError, ValueError) as exc:

@@ -3,10 +3,14 @@
 ``FastQuery(net)`` copies a ReDSDFNet's weights once and answers (x, q) with one forward pass that keeps
 the ReLU activations and one backward pass of a single vector per point, written out by hand:
 
-    d(x, q) = (1 - s) f + s r,   s = sigmoid(alpha (r - rho)),   r = ||x - x_c||            (paper eq. 1-2)
+    d(x, q) = (1 - s) f + s r,   s = sigmoid(alpha (r / S - rho)),   r = ||x - x_c||        (paper eq. 1-2)
     alpha = softplus(a) + alpha_offset,   rho = rho_low + (rho_high - rho_low) sigmoid(b)
 
-where f = L (w_f . h_K + b_f) reads the last hidden layer h_K, and (a, b) = V2 relu(V1 h_B + c1) + c2 read
+with S the blend's unit (the length scale L in body units, 1 in metres; written below for S = 1: with S the
+r - rho become r / S - rho and c_r's alpha becomes alpha / S),
+
+where f = L (w_f . h_K + b_f) reads the last hidden layer h_K (plus r with ``radial_prior``, which adds
+(1 - s) (x - x_c) / r to the gradient, or (x - x_c) / r without the blend), and (a, b) = V2 relu(V1 h_B + c1) + c2 read
 hidden layer B = ``branch_from``. The chain rule gives
 
     dd/dx = (1 - s) df/dx + (r - f) ds/dx + s dr/dx
@@ -58,22 +62,23 @@ def _relu_backward(grad: Tensor, activation: Tensor, out: Tensor) -> Tensor:
 
 
 def _blend(f: Tensor, ab: Tensor, radius: Tensor, alpha_offset: float, rho_low: float,
-           rho_span: float) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """Distance d (N,) and what its gradient needs: s, alpha, r - rho (N,) and sigmoid(a, b) (N, 2).
+           rho_span: float, scale: float) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Distance d (N,) and what its gradient needs: s, alpha, r / S - rho (N,) and sigmoid(a, b) (N, 2).
 
-    f (N,) metres, ab (N, 2) raw alpha and rho outputs of the branch, radius (N,) = ||x - x_c|| metres.
-    Written in few operations: at 132 points each costs about as much in dispatch as in arithmetic.
+    f (N,) metres, ab (N, 2) raw alpha and rho outputs of the branch, radius (N,) = ||x - x_c|| metres,
+    scale S metres per unit of rho. Written in few operations: at 132 points each costs about as much in
+    dispatch as in arithmetic.
     """
     sig = torch.sigmoid(ab)  # (N, 2): softplus'(a), and the sigmoid of rho
     alpha = torch.nn.functional.softplus(ab[:, 0]).add_(alpha_offset)
-    gap = torch.sub(radius - rho_low, sig[:, 1], alpha=rho_span)  # r - rho
+    gap = torch.sub(radius / scale - rho_low, sig[:, 1], alpha=rho_span)  # r / S - rho
     s = torch.sigmoid(alpha * gap)
     d = torch.addcmul(s * radius, 1 - s, f)  # (1 - s) f + s r
     return d, s, alpha, gap, sig
 
 
 def _blend_coefficients(f: Tensor, radius: Tensor, s: Tensor, alpha: Tensor, gap: Tensor, sig: Tensor,
-                        rho_span: float) -> Tuple[Tensor, Tensor, Tensor]:
+                        rho_span: float, scale: float) -> Tuple[Tensor, Tensor, Tensor]:
     """Per-point weights of the backward pass: on df/dx (N,), on (x - x_c)/r (N,), and on (da, db)/dx (N, 2)."""
     keep = 1 - s
     g = (radius - f).mul_(s).mul_(keep)  # (r - f) times sigmoid's derivative
@@ -81,7 +86,7 @@ def _blend_coefficients(f: Tensor, radius: Tensor, s: Tensor, alpha: Tensor, gap
     sig_rho = sig[:, 1]
     c_alpha = torch.mul(g, gap).mul_(sig[:, 0])
     c_rho = torch.addcmul(sig_rho, sig_rho, sig_rho, value=-1.0).mul_(g_alpha).mul_(-rho_span)
-    return keep, g_alpha.add_(s), torch.stack((c_alpha, c_rho), dim=1)
+    return keep, g_alpha.div_(scale).add_(s), torch.stack((c_alpha, c_rho), dim=1)
 
 
 def _folded_weights(net: ReDSDFNet) -> dict:
@@ -145,6 +150,8 @@ class DirectQuery(torch.nn.Module):
         self.alpha_offset = float(config.alpha_offset)
         self.rho_low = float(config.rho_low)
         self.rho_span = float(config.rho_high - config.rho_low)
+        self.blend_scale = float(net.blend_scale)  # metres per unit of rho
+        self.radial_prior = config.radial_prior
         w = _folded_weights(net)
         self.centre = w["centre"]  # (3,) metres
         self.first_x, self.first_x_t = w["first_x"], w["first_x"].t().contiguous()  # (width, 3), (3, width)
@@ -182,14 +189,22 @@ class DirectQuery(torch.nn.Module):
         x, q = self._check(x, q)
         work = self._work_rows(x.shape[0])
         f = self._hidden_forward(x, q, work)
-        if not self.blend:
-            seed = work[self.layers].copy_(self.f_w.expand(x.shape[0], -1))  # (N, width): dd/dh_K = L w_f
-            return f, self._backward(work, seed, None).t().contiguous()
         diff = x - self.centre  # (N, 3)
         radius = torch.linalg.vector_norm(diff, dim=1)
+        if self.radial_prior:  # f = ||x - x_c|| + the network's output: one more radial term in the gradient
+            f = f + radius
+        if not self.blend:
+            seed = work[self.layers].copy_(self.f_w.expand(x.shape[0], -1))  # (N, width): dd/dh_K = L w_f
+            gradient = self._backward(work, seed, None).t().contiguous()
+            if self.radial_prior:
+                gradient = torch.addcmul(gradient, diff, (1.0 / radius.clamp_min(1e-30)).unsqueeze(1))
+            return f, gradient
         d, s, alpha, gap, sig = _blend(f, self._branch_forward(work), radius, self.alpha_offset, self.rho_low,
-                                       self.rho_span)
-        keep, c_radial, c_branch = _blend_coefficients(f, radius, s, alpha, gap, sig, self.rho_span)
+                                       self.rho_span, self.blend_scale)
+        keep, c_radial, c_branch = _blend_coefficients(f, radius, s, alpha, gap, sig, self.rho_span,
+                                                       self.blend_scale)
+        if self.radial_prior:
+            c_radial = c_radial + keep  # (1 - s) d||x - x_c||/dx, f's own radial term
         seed = torch.mul(self.f_w, keep.unsqueeze(1), out=work[self.layers])  # (N, width): (1 - s) L w_f
         gradient_t = self._backward(work, seed, c_branch if self.branch_grad else None)
         # At x = x_c exactly diff is 0 and so is this term, as torch's norm has gradient 0 there; the clamp
@@ -203,10 +218,13 @@ class DirectQuery(torch.nn.Module):
         x, q = self._check(x, q)
         work = self._work_rows(x.shape[0])
         f = self._hidden_forward(x, q, work)
+        radius = torch.linalg.vector_norm(x - self.centre, dim=1)
+        if self.radial_prior:
+            f = f + radius
         if not self.blend:
             return f
-        radius = torch.linalg.vector_norm(x - self.centre, dim=1)
-        return _blend(f, self._branch_forward(work), radius, self.alpha_offset, self.rho_low, self.rho_span)[0]
+        return _blend(f, self._branch_forward(work), radius, self.alpha_offset, self.rho_low, self.rho_span,
+                      self.blend_scale)[0]
 
     def _check(self, x: Tensor, q: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """x (N, 3) and q (dof,) or (N, dof), detached; raises InputError naming the shape or dtype that arrived."""

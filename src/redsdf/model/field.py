@@ -16,9 +16,35 @@ class FieldOutput(NamedTuple):
     """What one forward pass of a learned field returns; the loss is a pure function of it and the batch."""
 
     distance: torch.Tensor  # (N,) metres, positive outside
-    gradient: torch.Tensor  # (N, 3) d distance / d x
-    alpha: torch.Tensor | None = None  # (N,) sharpness of the blend, 1/metres (ReDSDF only)
-    rho: torch.Tensor | None = None  # (N,) switching radius, metres (ReDSDF only)
+    gradient: torch.Tensor  # (G, 3) d distance / d x of the first G rows (G = N unless fewer were asked for)
+    alpha: torch.Tensor | None = None  # (N,) sharpness of the blend (ReDSDF only; in the units of ``rho``)
+    rho: torch.Tensor | None = None  # (N,) switching radius (ReDSDF only; metres, or body radii: see ReDSDFConfig)
+    rho_penalty: torch.Tensor | None = None  # (N,) what the loss's gamma weighs (ReDSDF only; ReDSDFNet.blend)
+
+
+def forward_with_gradient(distance_fn, x: torch.Tensor, q: torch.Tensor, create_graph: bool,
+                          gradient_rows: int | None = None) -> tuple[tuple, torch.Tensor]:
+    """``distance_fn(x, q)`` (a tuple whose first item is the (N,) distance) and the gradient of the distance
+    with respect to x for the first ``gradient_rows`` rows (all when None), by autograd.
+
+    The two parts run as two forward passes, so rows without a gradient pay for no backward pass: a training
+    step whose loss needs the gradient on a share of the rows only (the normal terms) costs accordingly.
+    Without ``create_graph`` the outputs are detached.
+    """
+    n_grad = len(x) if gradient_rows is None else max(0, min(int(gradient_rows), len(x)))
+    with torch.enable_grad():
+        x_grad = x[:n_grad].detach().requires_grad_(True)
+        outputs = distance_fn(x_grad, q[:n_grad])
+        (gradient,) = torch.autograd.grad(outputs[0].sum(), x_grad, create_graph=create_graph) if n_grad \
+            else (x.new_zeros(0, 3),)
+    if n_grad < len(x):
+        grad_context = torch.enable_grad() if create_graph else torch.no_grad()
+        with grad_context:
+            rest = distance_fn(x[n_grad:].detach(), q[n_grad:])
+        outputs = tuple(None if a is None else torch.cat([a, b]) for a, b in zip(outputs, rest))
+    if not create_graph:
+        outputs = tuple(None if t is None else t.detach() for t in outputs)
+    return outputs, gradient
 
 
 class Field(ABC):
