@@ -23,7 +23,7 @@ def test_variants_change_only_what_they_name():
 
 def test_compare_tiny_writes_table_grid_and_one_model_per_method(tmp_path, capsys):
     out = tmp_path / "cmp"
-    methods = list(VARIANTS)
+    methods = ["redsdf", "redsdf-paper", "redsdf-no-blend", "deepsdf", "ecomann"]
     code = main(["compare", "table", "--out", str(out), "--tiny", "--minutes", "0.02", "--quiet",
                  "--methods", ",".join(methods)])
     assert code == 0, capsys.readouterr().err
@@ -35,5 +35,23 @@ def test_compare_tiny_writes_table_grid_and_one_model_per_method(tmp_path, capsy
     table = (out / "compare.md").read_text()
     assert all(f"| {name} |" in table for name in methods)
     assert (out / "compare_grid.png").stat().st_size > 10_000
-    # Each augmentation made its own data once; the ablations share ReDSDF's.
-    assert sorted(p.name for p in (out / "data").iterdir()) == ["deepsdf", "ecomann", "redsdf"]
+    # Each augmentation and labelling made its own data once; the ablations share ReDSDF's.
+    assert sorted(p.name for p in (out / "data").iterdir()) == ["deepsdf", "ecomann", "redsdf",
+                                                                "redsdf-labels-level"]
+
+
+def test_every_variant_has_a_valid_training_config():
+    for name in VARIANTS:
+        config = train_config(name, CompareConfig(), seed=3)
+        assert config.seed == 3 and config.patience > 10**6, name
+
+
+def test_compare_over_seeds_reports_mean_and_spread(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    code = main(["compare", "table", "--out", str(out), "--tiny", "--minutes", "0.01", "--quiet",
+                 "--methods", "redsdf", "--seeds", "0", "1"])
+    assert code == 0, capsys.readouterr().err
+    report = json.loads((out / "compare.json").read_text())["redsdf"]
+    assert [r["near"]["points"] > 0 for r in report["seeds"]] == [True, True]
+    assert (out / "redsdf" / "seed-0" / "model.json").exists() and (out / "redsdf" / "seed-1" / "model.json").exists()
+    assert "+-" in (out / "compare.md").read_text()

@@ -258,7 +258,7 @@ def cmd_compare(args) -> None:
 
     config = CompareConfig(methods=tuple(m.strip() for m in args.methods.split(",")), minutes=args.minutes,
                            data=_data_config(args, SurfaceDataConfig()), threads=args.threads,
-                           progress=not args.quiet)
+                           seeds=tuple(args.seeds), progress=not args.quiet)
     if args.eval_points:
         config = replace(config, eval=EvalConfig(near_points=args.eval_points, mid_points=args.eval_points // 2,
                                                  far_points=args.eval_points // 2))
@@ -365,6 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--out", required=True, help="folder for the models, the table and the figure grid")
     cp.add_argument("--methods", default="redsdf,deepsdf,ecomann", help=f"comma-separated, of: {', '.join(VARIANTS)}")
     cp.add_argument("--minutes", type=float, default=5.0, help="training wall-clock time per method")
+    cp.add_argument("--seeds", type=int, nargs="+", default=[0], help="one training per method and seed; the "
+                    "table gives mean +- standard deviation")
     cp.add_argument("--eval-points", type=int, help="near-surface evaluation points (mid and far get half each)")
     cp.add_argument("--threads", type=int, help="torch threads")
     cp.add_argument("--tiny", action="store_true", help="tiny data, evaluation and pictures (for tests)")

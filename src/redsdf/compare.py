@@ -16,11 +16,23 @@ from redsdf.fit import dataset_for, record_evaluation, timed
 from redsdf.geometry.bodies import Body, load_body
 from redsdf.train import TrainConfig, train
 
-# Each method by name: the trainable method, and what differs from its defaults.
+# The recipe of the paper and of this project's first models (issue 9 changed every item): blend in metres,
+# f the network's output alone, eq. 4's normal terms, data labelled by level with medial-axis rejection.
+PAPER_RECIPE = {"model": {"blend_units": "metres", "rho_low": 0.5, "rho_high": 1.5, "radial_prior": False},
+                "loss": {"normal_loss": "paper"}, "data": {"labels": "level"}}
+# Each method by name: the trainable method, and what differs from its defaults (model, loss and data).
 VARIANTS: dict[str, tuple[str, dict]] = {
     "redsdf": ("redsdf", {}),
+    "redsdf-paper": ("redsdf", PAPER_RECIPE),  # the recipe before issue 9, as one variant
+    "redsdf-paper-normals": ("redsdf", {"loss": {"normal_loss": "paper"}}),  # eq. 4's sign-blind normal terms
+    "redsdf-level-labels": ("redsdf", {"data": {"labels": "level"}}),  # the paper's labels, rejection
+    "redsdf-no-prior": ("redsdf", {"model": {"radial_prior": False}}),  # f without ||x - x_c||
+    "redsdf-eikonal": ("redsdf", {"loss": {"eikonal_weight": 0.01}}),  # plus (|grad d| - 1)^2
+    "redsdf-half-normals": ("redsdf", {"loss": {"normal_share": 0.5}}),  # the normal term on half the rows
+    "redsdf-256": ("redsdf", {"model": {"hidden": 256}}),
+    "redsdf-128": ("redsdf", {"model": {"hidden": 128}}),
     "redsdf-no-blend": ("redsdf", {"model": {"blend": False}}),  # a plain MLP: no sigma, alpha, rho
-    "redsdf-no-rho": ("redsdf", {"loss": {"gamma": 0.0}}),  # without the rho^2 regulariser
+    "redsdf-no-rho": ("redsdf", {"loss": {"gamma": 0.0}}),  # without the rho regulariser
     "redsdf-no-normals": ("redsdf", {"loss": {"normal_weight": 0.0}}),  # without the normal terms of eq. 4
     "redsdf-no-weights": ("redsdf", {"loss": {"use_point_weights": False}}),  # every row weighs 1
     "deepsdf": ("deepsdf", {}),
@@ -41,6 +53,7 @@ class CompareConfig:
     batch_size: int = 4096
     steps_per_epoch: int = 100
     threads: int | None = None
+    seeds: tuple[int, ...] = (0,)  # one training per method and seed (network initialisation and batch order)
     # Lighter than a single fit's evaluation, since it runs once per method; the same points for every method.
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(near_points=50_000, mid_points=25_000,
                                                                 far_points=25_000, chamfer_resolution=96))
@@ -54,14 +67,16 @@ class CompareConfig:
             raise ValueError(f"unknown methods {unknown or '(none given)'}; known: {', '.join(VARIANTS)}")
         if not self.minutes > 0:
             raise ValueError(f"minutes per method must be positive, got {self.minutes}")
+        if not self.seeds:
+            raise ValueError("need at least one seed")
 
 
-def train_config(name: str, config: CompareConfig) -> TrainConfig:
+def train_config(name: str, config: CompareConfig, seed: int = 0) -> TrainConfig:
     """The training config of method ``name`` under the comparison's shared settings."""
     method, overrides = VARIANTS[name]
     # No early stopping: every method spends its whole time budget.
     base = TrainConfig.for_method(method, batch_size=config.batch_size, steps_per_epoch=config.steps_per_epoch,
-                                  threads=config.threads, progress=config.progress, patience=10**9)
+                                  threads=config.threads, progress=config.progress, patience=10**9, seed=seed)
     return replace(base, model=replace(base.model, **overrides.get("model", {})),
                    loss=replace(base.loss, **overrides.get("loss", {})))
 
@@ -80,17 +95,22 @@ def compare(source: str | os.PathLike | Body, out: str | os.PathLike, config: Co
     write_text(out / "compare_config.json", json.dumps(asdict(config), indent=1))
     reports = {}
     for name in config.methods:
-        method = VARIANTS[name][0]
-        data = dataset_for(body, out / "data" / method, replace(config.data, augmentation=method),
-                           None if isinstance(source, Body) else str(source))
-        method_out = out / name
-        # The same wall-clock time for every method: the schedule is planned for a little more than the budget,
-        # so that the time stop, which holds to the step, ends every training rather than the plan.
-        planned = timed(train_config(name, config), data, config.minutes * 1.25, method_out)
-        model = train(data, method_out, replace(planned, max_minutes=config.minutes))
-        reports[name] = evaluate(model, body, config=config.eval)
-        record_evaluation(model, method_out, reports[name])
-        method_pictures(model, body, method_out / "pictures", config)
+        method, overrides = VARIANTS[name]
+        data_config = replace(config.data, augmentation=method, **overrides.get("data", {}))
+        data_name = method + "".join(f"-{k}-{v}" for k, v in sorted(overrides.get("data", {}).items()))
+        data = dataset_for(body, out / "data" / data_name, data_config, None if isinstance(source, Body) else str(source))
+        runs = []
+        for seed in config.seeds:
+            method_out = out / name if len(config.seeds) == 1 else out / name / f"seed-{seed}"
+            # The same wall-clock time for every method: the schedule is planned for a little more than the
+            # budget, so that the time stop, which holds to the step, ends every training rather than the plan.
+            planned = timed(train_config(name, config, seed), data, config.minutes * 1.25, method_out)
+            model = train(data, method_out, replace(planned, max_minutes=config.minutes))
+            runs.append(evaluate(model, body, config=config.eval))
+            record_evaluation(model, method_out, runs[-1])
+            if seed == config.seeds[0]:
+                method_pictures(model, body, out / name / "pictures", config)
+        reports[name] = runs[0] if len(runs) == 1 else {**runs[0], "seeds": runs}
     write_text(out / "compare.json", json.dumps(reports, indent=1))
     write_text(out / "compare.md", format_table(reports))
     figure_grid(out, config.methods, out / "compare_grid.png")
@@ -117,16 +137,41 @@ def method_pictures(model, body: Body, out_dir: Path, config: CompareConfig) -> 
     render_mesh(mesh, out_dir / "zero_level.png", title="0-level mesh")
 
 
+# The table's columns: a heading and how to read the value from a report.
+TABLE_COLUMNS = (
+    ("MAE < 3 cm (mm)", lambda r: r["near"]["mae_mm"], "{:.2f}"),
+    ("sign 3-10 mm", lambda r: r["sign_accuracy_by_distance"]["3-10mm"] * 100, "{:.1f} %"),
+    ("dangerous misses", lambda r: r["dangerous_misses"]["share"] * 100, "{:.2f} %"),
+    ("mean abs grad d < 3 cm", lambda r: r["near"]["gradient_norm_mean"], "{:.3f}"),
+    ("MAE 3-30 cm (mm)", lambda r: r["mid"]["mae_mm"], "{:.2f}"),
+    ("relative 1-3 r", lambda r: r["far_1_3r"]["relative_error"] * 100, "{:.2f} %"),
+    ("relative 3-5 r", lambda r: r["far_3_5r"]["relative_error"] * 100, "{:.2f} %"),
+    ("relative > 5 r", lambda r: r["far_over_5r"]["relative_error"] * 100, "{:.2f} %"),
+    ("Chamfer (mm)", lambda r: r.get("chamfer_mm"), "{:.2f}"),
+)
+
+
 def format_table(reports: dict) -> str:
-    """Markdown: one row per method, the evaluation bands of ``redsdf.evaluate`` as columns."""
-    lines = ["| method | MAE < 3 cm (mm) | sign < 3 cm | MAE 3-30 cm (mm) | MAE > 30 cm (mm) | relative > 30 cm | "
-             "gradient angle < 3 cm (deg) | Chamfer (mm) |",
-             "|---|---|---|---|---|---|---|---|"]
-    for name, r in reports.items():
-        chamfer = r.get("chamfer_mm")
-        lines.append(f"| {name} | {r['near']['mae_mm']:.2f} | {r['near']['sign_accuracy'] * 100:.2f} % | "
-                     f"{r['mid']['mae_mm']:.2f} | {r['far']['mae_mm']:.1f} | {r['far']['relative_error'] * 100:.2f} % | "
-                     f"{r['near']['gradient_angle_mean_deg']:.1f} | {'none' if chamfer is None else f'{chamfer:.2f}'} |")
+    """Markdown: one row per method, the evaluation bands of ``redsdf.evaluate`` as columns; with several
+    seeds each cell is the mean +- the standard deviation over them."""
+    import numpy as np
+
+    lines = ["| method | seeds | " + " | ".join(c[0] for c in TABLE_COLUMNS) + " |",
+             "|---|---|" + "---|" * len(TABLE_COLUMNS)]
+    for name, report in reports.items():
+        runs = report.get("seeds", [report])
+        cells = []
+        for _, read, style in TABLE_COLUMNS:
+            values = [read(r) for r in runs]
+            values = [v for v in values if v is not None]
+            if not values:
+                cells.append("none")
+            elif len(values) == 1:
+                cells.append(style.format(values[0]))
+            else:
+                cells.append(style.format(np.mean(values)).replace(" %", "") + " +- "
+                             + style.format(np.std(values, ddof=1)))
+        lines.append(f"| {name} | {len(runs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
