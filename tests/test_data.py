@@ -124,3 +124,41 @@ def test_split_by_surface_point_never_shares_a_source(sphere_body, tmp_path):
     meta = json.loads((ds.path / "meta.json").read_text())
     assert meta["complete"] and meta["body"]["name"] == "sphere" and len(meta["info"]["levels"]) == 22
     assert ds.take(np.arange(3)).dtype == ROW
+
+
+def test_exact_labels_keep_every_level_of_a_thin_plate_with_its_true_distance(tmp_path):
+    """Issue 9: with exact labels no level is rejected; a row pushed through a 2 cm plate is labelled with its
+    distance to the far side, not with its level."""
+    from redsdf.geometry.exact import ExactDistance
+
+    plate = Body("plate", (trimesh.creation.box(extents=(0.4, 0.4, 0.02)),))
+    config = SurfaceDataConfig(surface_points=3000, levels=(0.0, 0.005, -0.005, -0.015, -0.03), far_fraction=0.0)
+    exact = build_static(plate, tmp_path / "exact", config)
+    level = build_static(plate, tmp_path / "level", SurfaceDataConfig(**{**config.__dict__, "labels": "level"}))
+    rows = exact.take(np.arange(len(exact)))
+    assert len(exact) == 5 * len(np.unique(rows["source"])) > len(level)  # every (point, level) pair kept
+    off = rows["distance"] != 0
+    truth, gradient = ExactDistance(plate)(rows["x"][off].astype(np.float64))
+    np.testing.assert_allclose(rows["distance"][off], truth, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(rows["normal"][off], axis=1), 1.0, atol=1e-5)
+    assert rows["distance"].min() > -0.0101  # nothing deeper than half the plate's thickness
+    top = (rows["normal"][:, 2] > 0.99) & np.isclose(rows["x"][:, 2], 0.01 - 0.03, atol=1e-6)
+    np.testing.assert_allclose(rows["distance"][top], 0.01, atol=1e-5)  # 3 cm down from the top: 1 cm below it
+    assert (rows["weight"] == 1).all()
+
+
+def test_near_rows_lie_around_the_surface_exactly_labelled_with_their_own_sources(tmp_path, sphere_body):
+    from redsdf.geometry.exact import ExactDistance
+
+    config = SurfaceDataConfig(surface_points=2000, levels=(0.0, 0.01), far_fraction=0.0, near_fraction=1.0)
+    dataset = build_static(sphere_body, tmp_path / "d", config)
+    rows = dataset.take(np.arange(len(dataset)))
+    near = rows[2 * 2000:]  # after the two levels' rows
+    assert len(near) == 2 * 2000
+    truth, _ = ExactDistance(sphere_body)(near["x"].astype(np.float64))
+    np.testing.assert_allclose(near["distance"], truth, atol=1e-6)
+    sigma = np.std(near["distance"])  # offsets of 0.03 r and 0.01 r, r = 0.3 m: about 7 mm overall
+    assert 0.003 < sigma < 0.012 and abs(np.mean(near["distance"])) < 1e-3
+    assert len(np.intersect1d(near["source"], rows["source"][:4000])) == 0
+    with pytest.raises(ValueError, match="needs labels='exact'"):
+        SurfaceDataConfig(near_fraction=0.5, labels="level")

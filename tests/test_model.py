@@ -188,3 +188,56 @@ def test_model_stage_imports_no_simulator_or_plotting():
             "bad = [m for m in ('pybullet', 'open3d', 'matplotlib') if m in sys.modules]; print(bad)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
+
+
+def test_signed_normal_term_sees_the_sign_that_the_papers_ignores():
+    from redsdf.loss import normal_term
+
+    n = torch.tensor([[0.0, 0.0, 1.0]])
+    for gradient, signed, paper in (([0.0, 0.0, 1.0], 0.0, 0.0), ([0.0, 0.0, -1.0], 4.0, 0.0),
+                                    ([0.0, 0.0, 0.5], 0.25, 0.0), ([1.0, 0.0, 0.0], 2.0, 2.0)):
+        g = torch.tensor([gradient])
+        assert_close(float(normal_term(g, n, "signed")[0]), signed, 1e-6, f"signed {gradient}")
+        assert_close(float(normal_term(g, n, "paper")[0]), paper, 1e-6, f"paper {gradient}")
+
+
+def test_loss_takes_the_normal_term_over_the_gradient_rows_only():
+    net = _model().net.train()
+    x = torch.randn(30, 3)
+    normal = torch.nn.functional.normalize(torch.randn(30, 3), dim=1)
+    out = net(x, torch.zeros(30, 0), gradient_rows=10)
+    config = LossConfig(normal_weight=0.5, eikonal_weight=0.25, gamma=0.0)
+    terms = redsdf_loss(out, out.distance.detach(), normal, torch.ones(30), config)
+    expected_normal = ((out.gradient - normal[:10]) ** 2).sum(dim=1).mean()
+    expected_eikonal = ((out.gradient.norm(dim=1) - 1) ** 2).mean()
+    assert_close(float(terms["normal"].detach()), float(expected_normal.detach()), 1e-6, "normal term")
+    assert_close(float(terms["eikonal"].detach()), float(expected_eikonal.detach()), 1e-6, "eikonal term")
+    assert_close(float(terms["total"].detach()), float((0.5 * expected_normal + 0.25 * expected_eikonal).detach()), 1e-6, "total")
+    none = redsdf_loss(net(x, torch.zeros(30, 0), gradient_rows=0), out.distance.detach(), normal, torch.ones(30),
+                       config)
+    assert "normal" not in none and "eikonal" not in none
+
+
+def test_checkpoints_from_before_the_blend_units_load_in_metres(tmp_path):
+    config = ReDSDFConfig(hidden=32, layers=3, branch=8, blend_units="metres", rho_low=0.5, rho_high=1.5,
+                          radial_prior=False)
+    model = _model(config=config)
+    checkpoint.save(model, tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / "model.json").read_text())
+    for key in ("blend_units", "radial_prior", "alpha_init"):  # as an old file has it
+        meta["architecture"].pop(key)
+    (tmp_path / "m" / "model.json").write_text(json.dumps(meta))
+    again = checkpoint.load(tmp_path / "m")
+    assert again.net.config.blend_units == "metres" and not again.net.config.radial_prior
+    x = torch.randn(20, 3)
+    torch.testing.assert_close(again.net.value(x, torch.zeros(20, 0)), model.net.value(x, torch.zeros(20, 0)))
+
+
+def test_relative_distance_term_divides_by_the_target_plus_the_floor():
+    net = _model().net.train()  # length scale 0.5 m
+    x = torch.randn(6, 3)
+    out = net(x, torch.zeros(6, 0), gradient_rows=0)
+    target = torch.tensor([0.0, 0.01, -0.02, 0.5, 1.0, 2.0])
+    terms = redsdf_loss(out, target, torch.zeros(6, 3), torch.ones(6), LossConfig(distance_floor=0.02, length=0.5))
+    expected = (((target - out.distance) / (target.abs() + 0.01)) ** 2).mean()
+    assert_close(float(terms["distance"].detach()), float(expected.detach()), 1e-6, "relative distance term")

@@ -196,3 +196,22 @@ def test_sensor_voxel_keeps_one_point_per_voxel_and_direction(box_cloud):
 def test_sensor_rejects_bad_settings(kwargs):
     with pytest.raises(InputError, match=next(iter(kwargs))):
         sample_sensor(_box(), **kwargs)
+
+
+def test_nested_pieces_of_one_mesh_become_parts_and_the_inner_surface_is_not_sampled(tmp_path):
+    """Issue 9: a mesh file that holds a shell and a sphere nested inside it (as the human's legs do)."""
+    from redsdf.geometry.bodies import load_mesh
+    from redsdf.geometry.exact import ExactDistance
+
+    shell = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    inner = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    path = tmp_path / "nested.ply"
+    trimesh.util.concatenate([shell, inner]).export(path)
+    body = load_mesh(path)
+    assert len(body.parts) == 2 and all(p.is_watertight for p in body.parts)
+    points, _ = sample_dense(body, 5000, seed=0)
+    radius = np.linalg.norm(points, axis=1)
+    assert radius.min() > 0.29, "points on the hidden inner sphere were sampled"
+    # Between the two spheres the point is inside the body; one part holding both would call it outside.
+    distance, _ = ExactDistance(body)(np.array([[0.2, 0.0, 0.0]]))
+    assert distance[0] == pytest.approx(-0.1, abs=3e-3)

@@ -82,3 +82,52 @@ def test_init_starts_from_a_checkpoint_and_refuses_another_architecture(sphere_d
     with pytest.raises(CheckpointError, match="is not the one being trained"):
         train(sphere_data, tmp_path / "third", _config(epochs=1, init=str(tmp_path / "first"),
                                                        model=ReDSDFConfig(hidden=16, layers=3)))
+
+
+def test_trained_blend_is_off_on_the_surface_and_hands_over_far_away(sphere_data, sphere_body, tmp_path):
+    """Issue 9: s < 0.05 on the surface and > 0.95 where the centre distance takes over. That is at 20 radii, not
+    5: the data reaches 5 r, and between 3 and 5 r ||x - x_c|| alone is 24 % off on the table (ReDSDFConfig)."""
+    model = train(sphere_data, tmp_path / "m", _config(epochs=10, steps_per_epoch=20, lr=3e-3))
+    report = evaluate(model, sphere_body, config=EvalConfig(near_points=1000, mid_points=500, far_points=500,
+                                                            chamfer_resolution=0))
+    blend = report["blend"]
+    assert blend["surface"]["max"] < 0.05 and blend["1r"]["max"] < 0.05, blend
+    assert blend["20r"]["min"] > 0.95, blend
+
+
+def test_distance_only_loss_skips_the_gradient(sphere_data, tmp_path):
+    """Issue 9: at normal weight 0 no gradient is built (no double backward); a share trains the others."""
+    from redsdf.loss import LossConfig
+
+    assert LossConfig(normal_weight=0.0).gradient_share == 0.0
+    assert LossConfig(normal_share=0.25).gradient_share == 0.25
+    assert LossConfig(normal_weight=0.0, eikonal_weight=0.1, normal_share=0.5).gradient_share == 0.5
+    from redsdf.model import ReDSDFNet as net_type
+
+    seen = []
+    original = net_type.forward
+
+    def spy(self, x, q, create_graph=None, gradient_rows=None):
+        seen.append((len(x), gradient_rows))
+        return original(self, x, q, create_graph, gradient_rows)
+
+    net_type.forward = spy
+    try:
+        train(sphere_data, tmp_path / "zero", _config(epochs=1, steps_per_epoch=2,
+                                                      loss=LossConfig(normal_weight=0.0)))
+        train(sphere_data, tmp_path / "share", _config(epochs=1, steps_per_epoch=2,
+                                                       loss=LossConfig(normal_share=0.25)))
+    finally:
+        net_type.forward = original
+    steps = [s for s in seen if s[1] is not None]  # training steps; validation asks for every row's gradient
+    assert steps == [(512, 0), (512, 0), (512, 128), (512, 128)], seen
+
+
+def test_checkpoint_is_chosen_on_near_surface_validation_error(sphere_data, tmp_path):
+    model = train(sphere_data, tmp_path / "m", _config(epochs=4))
+    log = json.loads((tmp_path / "m" / "training_log.json").read_text())
+    record = model.metadata["training"]
+    near = [e["val"]["near_mae"] for e in log]
+    assert record["selected_on"] == "near_mae" and record["best_epoch"] == 1 + int(np.argmin(near))
+    assert record["best_val_score"] == pytest.approx(min(near))
+    assert all("total" in e["val"] and "near_mae" in e["val"] for e in log)

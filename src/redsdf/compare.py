@@ -29,6 +29,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "redsdf-no-prior": ("redsdf", {"model": {"radial_prior": False}}),  # f without ||x - x_c||
     "redsdf-eikonal": ("redsdf", {"loss": {"eikonal_weight": 0.01}}),  # plus (|grad d| - 1)^2
     "redsdf-half-normals": ("redsdf", {"loss": {"normal_share": 0.5}}),  # the normal term on half the rows
+    "redsdf-relative": ("redsdf", {"loss": {"distance_floor": 0.01}}),  # error relative to |d| + 1 cm r
+    "redsdf-near-rows": ("redsdf", {"data": {"near_fraction": 0.5}}),  # plus DeepSDF-like rows near the surface
+    "redsdf-quarter-normals": ("redsdf", {"loss": {"normal_share": 0.25}}),
     "redsdf-256": ("redsdf", {"model": {"hidden": 256}}),
     "redsdf-128": ("redsdf", {"model": {"hidden": 128}}),
     "redsdf-no-blend": ("redsdf", {"model": {"blend": False}}),  # a plain MLP: no sigma, alpha, rho

@@ -6,7 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -236,6 +236,10 @@ class SurfaceDataConfig:
     # fraction of the augmented rows. Not in the paper (0 turns it off): without them the field between the last
     # level and far away is the blend alone, off by up to the object's size (see augment.far_field)
     far_outer: float = 5.0  # outer edge of those rows, in bounding radii (the evaluation reaches 5 r)
+    near_fraction: float = 0.0  # extra rows drawn around the surface as DeepSDF draws them (Gaussian offsets of
+    # surface points, exactly labelled), as a fraction of the augmented rows; not in the paper (issue 9: more
+    # rows within 3 cm). Needs labels="exact"
+    near_sigmas: tuple[float, ...] = (0.03, 0.01)  # their offsets' standard deviations, in bounding radii
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -247,6 +251,9 @@ class SurfaceDataConfig:
             raise ValueError(f"augmentation must be 'redsdf', 'deepsdf' or 'ecomann', got '{self.augmentation}'")
         if self.surface_points < 1:
             raise ValueError(f"surface_points must be positive, got {self.surface_points}")
+        if self.near_fraction < 0 or (self.near_fraction > 0 and self.labels != "exact"):
+            raise ValueError(f"near_fraction must be >= 0, and needs labels='exact'; got {self.near_fraction}, "
+                             f"labels='{self.labels}'")
         if self.far_fraction < 0 or self.far_outer <= 1:
             raise ValueError(f"need far_fraction >= 0 and far_outer > 1, got {self.far_fraction}, {self.far_outer}")
 
@@ -293,6 +300,13 @@ def _redsdf_rows(body, points: np.ndarray, normals: np.ndarray, config: SurfaceD
         rows = concatenate(rows, far)
     if exact:
         rows = exact_labels(body, rows)
+    if config.near_fraction > 0:
+        from redsdf.augment import deepsdf_samples
+
+        near = deepsdf_samples(body, int(config.near_fraction * len(rows)), seed=config.seed + 1,
+                               variances=tuple(s * s for s in config.near_sigmas), uniform_fraction=0.0)
+        # Each near row is its own group, numbered after every source above, so splits by source keep them apart.
+        rows = concatenate(rows, replace(near, source=near.source + int(rows.source.max()) + 1))
     return rows, {"levels": levels.tolist()}
 
 

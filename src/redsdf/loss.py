@@ -30,8 +30,14 @@ class LossConfig:
     # double backward it needs (the step costs about in proportion)
     eikonal_weight: float = 0.0  # weight of (|grad d| - 1)^2 on the rows that carry the normal term
     use_point_weights: bool = True  # w = M / M_s on the distance term (III-A); False: every row weighs 1
+    distance_floor: float | None = None  # None: eq. 4's squared error. A number f: the error relative to
+    # |target| + f r, squared (r the body's radius, bound from the network by ``bind_loss``), so that a row 1 m
+    # away weighs its error as little as the distance makes it matter, and near rows are not drowned by far ones
+    length: float = 1.0  # metres: the network's length scale r, set by ``bind_loss``
 
     def __post_init__(self) -> None:
+        if self.distance_floor is not None and not self.distance_floor > 0:
+            raise ValueError(f"distance_floor must be positive (bounding radii) or None, got {self.distance_floor}")
         if self.normal_loss not in NORMAL_LOSSES:
             raise ValueError(f"normal_loss must be one of {', '.join(NORMAL_LOSSES)}, got '{self.normal_loss}'")
         if not 0 <= self.normal_share <= 1:
@@ -81,7 +87,10 @@ def redsdf_loss(out: FieldOutput, target: torch.Tensor, normal: torch.Tensor, we
         the terms and their weighted sum under ``total``; the normal and eikonal terms are means over the G rows.
     """
     w = weight if config.use_point_weights else torch.ones_like(weight)
-    distance = (w * (target - out.distance).square()).mean()
+    error = target - out.distance
+    if config.distance_floor is not None:
+        error = error / (target.abs() + config.distance_floor * config.length)
+    distance = (w * error.square()).mean()
     total = distance
     terms = {"distance": distance}
     rows = len(out.gradient)
