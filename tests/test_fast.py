@@ -11,7 +11,8 @@ from redsdf.model.fast import (CudaGraphQuery, DirectQuery, FastField, FastQuery
 
 SMALL = dict(hidden=32, layers=3, branch=8)
 CASES = {  # name: (config, dof)
-    "paper": (ReDSDFConfig(), 0),  # 512 x 5, branch from layer 2
+    "paper": (ReDSDFConfig(hidden=512), 0),  # 512 x 5, branch from layer 2
+    "default": (ReDSDFConfig(), 1),  # 256 x 5
     "small-static": (ReDSDFConfig(**SMALL), 0),
     "small-dof3": (ReDSDFConfig(**SMALL), 3),
     "branch-from-1": (ReDSDFConfig(**SMALL, branch_from=1), 2),

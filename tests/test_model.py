@@ -241,3 +241,12 @@ def test_relative_distance_term_divides_by_the_target_plus_the_floor():
     terms = redsdf_loss(out, target, torch.zeros(6, 3), torch.ones(6), LossConfig(distance_floor=0.02, length=0.5))
     expected = (((target - out.distance) / (target.abs() + 0.01)) ** 2).mean()
     assert_close(float(terms["distance"].detach()), float(expected.detach()), 1e-6, "relative distance term")
+
+
+def test_absolute_distance_term_is_the_mean_absolute_error():
+    net = _model().net.train()
+    out = net(torch.randn(5, 3), torch.zeros(5, 0), gradient_rows=0)
+    target = torch.tensor([0.0, 0.01, -0.02, 0.5, 1.0])
+    terms = redsdf_loss(out, target, torch.zeros(5, 3), torch.ones(5), LossConfig(distance_norm="absolute"))
+    assert_close(float(terms["distance"].detach()), float((target - out.distance).abs().mean().detach()), 1e-6,
+                 "absolute distance term")

@@ -18,7 +18,8 @@ from redsdf.train import TrainConfig, train
 
 # The recipe of the paper and of this project's first models (issue 9 changed every item): blend in metres,
 # f the network's output alone, eq. 4's normal terms, data labelled by level with medial-axis rejection.
-PAPER_RECIPE = {"model": {"blend_units": "metres", "rho_low": 0.5, "rho_high": 1.5, "radial_prior": False},
+PAPER_RECIPE = {"model": {"hidden": 512, "blend_units": "metres", "rho_low": 0.5, "rho_high": 1.5,
+                          "radial_prior": False},
                 "loss": {"normal_loss": "paper"}, "data": {"labels": "level"}}
 # Each method by name: the trainable method, and what differs from its defaults (model, loss and data).
 VARIANTS: dict[str, tuple[str, dict]] = {
@@ -30,9 +31,11 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "redsdf-eikonal": ("redsdf", {"loss": {"eikonal_weight": 0.01}}),  # plus (|grad d| - 1)^2
     "redsdf-half-normals": ("redsdf", {"loss": {"normal_share": 0.5}}),  # the normal term on half the rows
     "redsdf-relative": ("redsdf", {"loss": {"distance_floor": 0.01}}),  # error relative to |d| + 1 cm r
+    "redsdf-absolute": ("redsdf", {"loss": {"distance_norm": "absolute"}}),  # |error| instead of its square
+    "redsdf-absolute-near-rows": ("redsdf", {"loss": {"distance_norm": "absolute"}, "data": {"near_fraction": 0.5}}),
     "redsdf-near-rows": ("redsdf", {"data": {"near_fraction": 0.5}}),  # plus DeepSDF-like rows near the surface
     "redsdf-quarter-normals": ("redsdf", {"loss": {"normal_share": 0.25}}),
-    "redsdf-256": ("redsdf", {"model": {"hidden": 256}}),
+    "redsdf-512": ("redsdf", {"model": {"hidden": 512}}),  # the paper's width (III-A)
     "redsdf-128": ("redsdf", {"model": {"hidden": 128}}),
     "redsdf-no-blend": ("redsdf", {"model": {"blend": False}}),  # a plain MLP: no sigma, alpha, rho
     "redsdf-no-rho": ("redsdf", {"loss": {"gamma": 0.0}}),  # without the rho regulariser

@@ -33,11 +33,15 @@ class LossConfig:
     distance_floor: float | None = None  # None: eq. 4's squared error. A number f: the error relative to
     # |target| + f r, squared (r the body's radius, bound from the network by ``bind_loss``), so that a row 1 m
     # away weighs its error as little as the distance makes it matter, and near rows are not drowned by far ones
+    distance_norm: str = "squared"  # "squared": eq. 4's; "absolute": |error|, which weighs small errors more
+    # (what DeepSDF's loss does, without its clamp)
     length: float = 1.0  # metres: the network's length scale r, set by ``bind_loss``
 
     def __post_init__(self) -> None:
         if self.distance_floor is not None and not self.distance_floor > 0:
             raise ValueError(f"distance_floor must be positive (bounding radii) or None, got {self.distance_floor}")
+        if self.distance_norm not in ("squared", "absolute"):
+            raise ValueError(f"distance_norm must be 'squared' or 'absolute', got '{self.distance_norm}'")
         if self.normal_loss not in NORMAL_LOSSES:
             raise ValueError(f"normal_loss must be one of {', '.join(NORMAL_LOSSES)}, got '{self.normal_loss}'")
         if not 0 <= self.normal_share <= 1:
@@ -90,7 +94,7 @@ def redsdf_loss(out: FieldOutput, target: torch.Tensor, normal: torch.Tensor, we
     error = target - out.distance
     if config.distance_floor is not None:
         error = error / (target.abs() + config.distance_floor * config.length)
-    distance = (w * error.square()).mean()
+    distance = (w * (error.square() if config.distance_norm == "squared" else error.abs())).mean()
     total = distance
     terms = {"distance": distance}
     rows = len(out.gradient)

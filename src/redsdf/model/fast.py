@@ -9,8 +9,8 @@ the ReLU activations and one backward pass of a single vector per point, written
 with S the blend's unit (the length scale L in body units, 1 in metres; written below for S = 1: with S the
 r - rho become r / S - rho and c_r's alpha becomes alpha / S),
 
-where f = L (w_f . h_K + b_f) reads the last hidden layer h_K (plus r with ``radial_prior``, which adds
-(1 - s) (x - x_c) / r to the gradient, or (x - x_c) / r without the blend), and (a, b) = V2 relu(V1 h_B + c1) + c2 read
+where f = L (w_f . h_K + b_f) reads the last hidden layer h_K (plus p = sqrt(r^2 + L^2) with ``radial_prior``,
+which adds (1 - s) (x - x_c) / p to the gradient, or (x - x_c) / p without the blend), and (a, b) = V2 relu(V1 h_B + c1) + c2 read
 hidden layer B = ``branch_from``. The chain rule gives
 
     dd/dx = (1 - s) df/dx + (r - f) ds/dx + s dr/dx
@@ -152,6 +152,7 @@ class DirectQuery(torch.nn.Module):
         self.rho_span = float(config.rho_high - config.rho_low)
         self.blend_scale = float(net.blend_scale)  # metres per unit of rho
         self.radial_prior = config.radial_prior
+        self.prior_length = float(net.length)  # metres: the r of the radial prior sqrt(||x - x_c||^2 + r^2)
         w = _folded_weights(net)
         self.centre = w["centre"]  # (3,) metres
         self.first_x, self.first_x_t = w["first_x"], w["first_x"].t().contiguous()  # (width, 3), (3, width)
@@ -191,20 +192,21 @@ class DirectQuery(torch.nn.Module):
         f = self._hidden_forward(x, q, work)
         diff = x - self.centre  # (N, 3)
         radius = torch.linalg.vector_norm(diff, dim=1)
-        if self.radial_prior:  # f = ||x - x_c|| + the network's output: one more radial term in the gradient
-            f = f + radius
+        prior = torch.sqrt(radius * radius + self.prior_length * self.prior_length)
+        if self.radial_prior:  # f = sqrt(||x - x_c||^2 + L^2) + the output: its gradient is (x - x_c) / prior
+            f = f + prior
         if not self.blend:
             seed = work[self.layers].copy_(self.f_w.expand(x.shape[0], -1))  # (N, width): dd/dh_K = L w_f
             gradient = self._backward(work, seed, None).t().contiguous()
             if self.radial_prior:
-                gradient = torch.addcmul(gradient, diff, (1.0 / radius.clamp_min(1e-30)).unsqueeze(1))
+                gradient = torch.addcmul(gradient, diff, (1.0 / prior).unsqueeze(1))
             return f, gradient
         d, s, alpha, gap, sig = _blend(f, self._branch_forward(work), radius, self.alpha_offset, self.rho_low,
                                        self.rho_span, self.blend_scale)
         keep, c_radial, c_branch = _blend_coefficients(f, radius, s, alpha, gap, sig, self.rho_span,
                                                        self.blend_scale)
-        if self.radial_prior:
-            c_radial = c_radial + keep  # (1 - s) d||x - x_c||/dx, f's own radial term
+        if self.radial_prior:  # (1 - s) (x - x_c) / prior, f's own radial term, on the (x - x_c) / r basis
+            c_radial = c_radial + keep * radius / prior
         seed = torch.mul(self.f_w, keep.unsqueeze(1), out=work[self.layers])  # (N, width): (1 - s) L w_f
         gradient_t = self._backward(work, seed, c_branch if self.branch_grad else None)
         # At x = x_c exactly diff is 0 and so is this term, as torch's norm has gradient 0 there; the clamp
@@ -220,7 +222,7 @@ class DirectQuery(torch.nn.Module):
         f = self._hidden_forward(x, q, work)
         radius = torch.linalg.vector_norm(x - self.centre, dim=1)
         if self.radial_prior:
-            f = f + radius
+            f = f + torch.sqrt(radius * radius + self.prior_length * self.prior_length)
         if not self.blend:
             return f
         return _blend(f, self._branch_forward(work), radius, self.alpha_offset, self.rho_low, self.rho_span,

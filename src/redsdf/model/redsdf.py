@@ -14,7 +14,9 @@ from redsdf.model.field import FieldOutput, forward_with_gradient
 class ReDSDFConfig:
     """Architecture of the network; defaults are the paper's (III-A, Fig. 2)."""
 
-    hidden: int = 512  # width of every hidden layer (III-A)
+    hidden: int = 256  # width of every hidden layer. The paper's is 512 (III-A); on this project's CPU a 256-wide
+    # network takes three times the steps in the same time and was more accurate at every budget measured
+    # (docs/training.md: 2.9 against 4.2 mm within 3 cm on the table after 5 minutes)
     layers: int = 5  # number of hidden layers (III-A)
     branch: int = 32  # width of the layer that computes alpha and rho (III-A)
     branch_from: int = 2  # hidden layer whose features feed that branch (III-A: the second)
@@ -32,10 +34,11 @@ class ReDSDFConfig:
     # In 1/r by default: s(r) <= sigmoid(-offset (rho_low - 1)) on the body's bounding sphere, so s stays ~0 on
     # the surface whatever the branch learns, and s(20 r) >= sigmoid(10 offset) far away
     alpha_init: float = 4.0  # alpha where training starts (the branch's output bias is set for it)
-    radial_prior: bool = True  # f = ||x - x_c|| + the network's output, so the network learns the correction to
-    # the centre distance rather than the distance itself (a departure: the paper's f is the output alone). With
+    radial_prior: bool = True  # f = sqrt(||x - x_c||^2 + r^2) + the network's output, so the network learns the
+    # correction to the centre distance rather than the distance itself (a departure: the paper's f is the output
+    # alone); the r^2 keeps it smooth at x_c, where ||x - x_c|| has a cone point, and vanishes far away. With
     # the blend off on the body (s ~ 0 there, body units), f has to make the whole ramp from 0 at the surface to
-    # 4 r at 5 r on its own; with the prior it starts from it. Measured on a sphere (600 steps): 0.68 mm
+    # 4 r at 5 r on its own; with the prior it starts from it. Measured on a sphere (600 steps): 0.96 mm
     # near-surface MAE with the prior against 2.3 mm without (docs/training.md). False for old checkpoints
     blend: bool = True  # False: a plain MLP, d = f (the "without the sigma blend" ablation of issue 4)
     normalise_inputs: bool = True  # feed (x - x_c) / r and q scaled to [-1, 1]; departs from the paper, which
@@ -120,7 +123,7 @@ class ReDSDFNet(nn.Module):
         f = self.f_out(h).squeeze(1) * self.length
         radius = torch.linalg.vector_norm(x - self.centre, dim=1)
         if self.config.radial_prior:
-            f = f + radius
+            f = f + torch.sqrt(radius.square() + self.length.square())
         if not self.config.blend:
             return f, None, None, None
         alpha, rho = self._alpha_rho(branch_input)
