@@ -37,3 +37,32 @@ def test_far_sub_bands_split_by_distance_from_the_centre_in_radii():
     assert [report[b]["points"] for b in ("far_1_3r", "far_3_5r", "far_over_5r")] == [2, 2, 2]
     for band in ("far_1_3r", "far_3_5r", "far_over_5r", "far"):
         assert report[band]["relative_error"] == pytest.approx(0.01)
+
+
+def test_safety_margin_is_the_quantile_of_the_overestimate_near_the_surface():
+    from redsdf.evaluate import safety_margin
+
+    rng = np.random.default_rng(0)
+    true = rng.uniform(-0.1, 0.3, 200_000)
+    over = rng.uniform(-0.002, 0.008, len(true))  # a field up to 8 mm too far, uniformly
+    margin = safety_margin(true + over, true, within=0.10, quantile=0.999)
+    # Over the points within 10 cm the overestimate is uniform on [-2, 8] mm: its 99.9 % quantile is 7.99 mm.
+    assert margin["metres"] == pytest.approx(0.00799, abs=5e-5)
+    near = np.abs(true) < 0.1
+    assert margin["points"] == near.sum()
+    held = (true[near] >= (true + over)[near] - margin["metres"]).mean()
+    assert held == pytest.approx(0.999, abs=5e-4)
+    assert safety_margin(true - 0.01, true)["metres"] == 0.0  # a field that only underestimates needs none
+
+
+def test_conservative_query_subtracts_the_recorded_margin():
+    from redsdf.model import LearnedField, ReDSDFConfig, ReDSDFNet
+
+    net = ReDSDFNet(ReDSDFConfig(hidden=16, layers=2, branch=4))
+    field = LearnedField(net, "thing", metadata={"safety_margin": {"metres": 0.004}})
+    x = np.random.default_rng(1).normal(size=(10, 3))
+    plain, _ = field.distance(x)
+    careful, _ = field.distance(x, conservative=True)
+    np.testing.assert_allclose(careful, plain - 0.004, atol=1e-7)
+    assert LearnedField(net, "thing").safety_margin == 0.0
+

@@ -20,7 +20,7 @@ from redsdf.train import TrainConfig, train
 # f the network's output alone, eq. 4's normal terms, data labelled by level with medial-axis rejection.
 PAPER_RECIPE = {"model": {"hidden": 512, "blend_units": "metres", "rho_low": 0.5, "rho_high": 1.5,
                           "radial_prior": False},
-                "loss": {"normal_loss": "paper"}, "data": {"labels": "level"}}
+                "loss": {"normal_loss": "paper", "normal_share": 1.0}, "data": {"labels": "level"}}
 # Each method by name: the trainable method, and what differs from its defaults (model, loss and data).
 VARIANTS: dict[str, tuple[str, dict]] = {
     "redsdf": ("redsdf", {}),
@@ -29,12 +29,11 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "redsdf-level-labels": ("redsdf", {"data": {"labels": "level"}}),  # the paper's labels, rejection
     "redsdf-no-prior": ("redsdf", {"model": {"radial_prior": False}}),  # f without ||x - x_c||
     "redsdf-eikonal": ("redsdf", {"loss": {"eikonal_weight": 0.01}}),  # plus (|grad d| - 1)^2
-    "redsdf-half-normals": ("redsdf", {"loss": {"normal_share": 0.5}}),  # the normal term on half the rows
+    "redsdf-all-normals": ("redsdf", {"loss": {"normal_share": 1.0}}),  # the normal term on every row (eq. 4)
     "redsdf-relative": ("redsdf", {"loss": {"distance_floor": 0.01}}),  # error relative to |d| + 1 cm r
     "redsdf-absolute": ("redsdf", {"loss": {"distance_norm": "absolute"}}),  # |error| instead of its square
     "redsdf-absolute-near-rows": ("redsdf", {"loss": {"distance_norm": "absolute"}, "data": {"near_fraction": 0.5}}),
     "redsdf-near-rows": ("redsdf", {"data": {"near_fraction": 0.5}}),  # plus DeepSDF-like rows near the surface
-    "redsdf-quarter-normals": ("redsdf", {"loss": {"normal_share": 0.25}}),
     "redsdf-512": ("redsdf", {"model": {"hidden": 512}}),  # the paper's width (III-A)
     "redsdf-128": ("redsdf", {"model": {"hidden": 128}}),
     "redsdf-no-blend": ("redsdf", {"model": {"blend": False}}),  # a plain MLP: no sigma, alpha, rho

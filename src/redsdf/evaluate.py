@@ -29,6 +29,8 @@ class EvalConfig:
     sign_edges: tuple[float, ...] = (0.003, 0.01, 0.03)  # metres: sign accuracy per band of |d| between edges
     radial_edges: tuple[float, ...] = (1.0, 3.0, 5.0)  # bounding radii: far sub-bands by ||x - x_c|| / r
     inside_depth: float = 0.005  # metres: a point truly inside by more than this called outside is a dangerous miss
+    margin_within: float = 0.10  # metres: the safety margin holds for points this close to the surface...
+    margin_quantile: float = 0.999  # ... for this share of them (issue 10)
     chamfer_resolution: int = 128  # marching-cubes grid for the learned 0-level set; 0 skips Chamfer
     chamfer_points: int = 30_000
     seed: int = 1  # differs from the data seed, so the query points are not training points
@@ -112,7 +114,23 @@ def compare(predicted: tuple[np.ndarray, np.ndarray], truth: tuple[np.ndarray, n
                                   "share": float((d[deep] > 0).mean()) if deep.any() else None}
     report["all"] = _band(error, d_true, cosine)
     report["all"].pop("relative_error", None)
+    report["safety_margin"] = safety_margin(d, d_true, config.margin_within, config.margin_quantile)
     return report
+
+
+def safety_margin(predicted: np.ndarray, true: np.ndarray, within: float = 0.10, quantile: float = 0.999) -> dict:
+    """The margin delta (metres, >= 0) such that true >= predicted - delta for ``quantile`` of the points whose
+    true distance is under ``within`` metres in magnitude: the ``quantile`` of predicted - true there.
+
+    A controller that reads d - delta (``Field.distance(..., conservative=True)``) then errs on the far side of
+    the truth, towards caution, for all but 1 - quantile of the points near the body.
+    """
+    near = np.abs(true) < within
+    if not near.any():
+        return {"metres": None, "points": 0, "within_m": within, "quantile": quantile}
+    over = predicted[near] - true[near]  # > 0 where the field says farther than the truth: the dangerous side
+    return {"metres": float(max(0.0, np.quantile(over, quantile))), "points": int(near.sum()), "within_m": within,
+            "quantile": quantile}
 
 
 def blend_report(field: Field, body: Body, q=None, count: int = 2000, seed: int = 1) -> dict | None:
@@ -273,6 +291,11 @@ def format_report(report: dict) -> str:
     if misses.get("share") is not None:
         lines.append(f"Dangerous misses (truly inside by more than {report['config']['inside_depth'] * 1e3:g} mm, "
                      f"called outside): {misses['share'] * 100:.2f} % of {misses['inside_points']} points")
+    margin = report.get("safety_margin", {})
+    if margin.get("metres") is not None:
+        lines.append(f"Safety margin: the true distance is at least the field's minus {margin['metres'] * 1e3:.2f} mm "
+                     f"for {margin['quantile'] * 100:g} % of {margin['points']} points within "
+                     f"{margin['within_m'] * 100:g} cm of the surface")
     if "blend" in report:
         cells = "; ".join(f"{k} {v['min']:.3g} / {v['median']:.3g} / {v['max']:.3g}" for k, v in report["blend"].items())
         lines.append(f"Blend weight s (min / median / max): {cells}")

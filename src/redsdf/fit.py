@@ -143,10 +143,16 @@ def record_evaluation(model: LearnedField, out: Path, report: dict) -> None:
     kept = ("mae_mm", "rmse_mm", "relative_error", "sign_accuracy", "points", "gradient_norm_mean")
     summary = {band: {k: v for k, v in report[band].items() if k in kept}
                for band in report if band in ("near", "mid", "far") or band.startswith("far_")}
-    for key in ("chamfer_mm", "configurations", "sign_accuracy_by_distance", "dangerous_misses", "blend"):
+    for key in ("chamfer_mm", "configurations", "sign_accuracy_by_distance", "dangerous_misses", "blend",
+                "safety_margin"):
         if key in report:
             summary[key] = report[key]
-    checkpoint.save(model, out, extra={"evaluation": summary})
+    extra = {"evaluation": summary}
+    if report.get("safety_margin", {}).get("metres") is not None:
+        held_out = "held-out configurations" if "configurations" in report else "fresh query points"
+        extra["safety_margin"] = {**report["safety_margin"], "measured_on": f"{report['all']['points']} {held_out} "
+                                  f"(redsdf.evaluate.safety_margin, seed {report['config']['seed']})"}
+    checkpoint.save(model, out, extra=extra)
 
 
 def dataset_for(body: Body, path: Path, config: SurfaceDataConfig, source) -> Dataset:

@@ -26,8 +26,9 @@ class LossConfig:
     normal_loss: str = "signed"  # "paper": eq. 4's ||D n||^2 + ||N grad d||^2, blind to the gradient's sign and
     # lower for a flatter field (||N grad d||^2 shrinks with |grad d|); "signed": ||grad d - n||^2, zero only
     # where the gradient is the outward unit normal, so it also asks for |grad d| = 1 (see docs/training.md)
-    normal_share: float = 1.0  # share of each batch's rows that carry the normal term; the others skip the
-    # double backward it needs (the step costs about in proportion)
+    normal_share: float = 0.25  # share of each batch's rows that carry the normal term; the others skip the
+    # double backward it needs. A quarter gives 1.5 times the steps in the same time; table, 256 wide, 5 minutes:
+    # 2.32 mm within 3 cm against 3.29 mm with every row (docs/training.md)
     eikonal_weight: float = 0.0  # weight of (|grad d| - 1)^2 on the rows that carry the normal term
     use_point_weights: bool = True  # w = M / M_s on the distance term (III-A); False: every row weighs 1
     distance_floor: float | None = None  # None: eq. 4's squared error. A number f: the error relative to

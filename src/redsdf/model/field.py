@@ -57,24 +57,30 @@ class Field(ABC):
     body_name: str = ""
     joint_names: tuple[str, ...] = ()
     joint_limits: np.ndarray | None = None  # (dof, 2) radians or metres; None: not checked
+    safety_margin: float = 0.0  # metres subtracted by ``distance(..., conservative=True)``: for a learned field
+    # the measured margin in its metadata (redsdf.evaluate.safety_margin), 0 for the exact distance
 
     @property
     def dof(self) -> int:
         return len(self.joint_names)
 
-    def distance(self, x, q=None):
+    def distance(self, x, q=None, conservative: bool = False):
         """Signed distance and its gradient with respect to x.
 
         Args:
             x: (N, 3) query points, metres, in the body's base frame; numpy array or torch tensor.
             q: configuration in ``joint_names`` order (radians or metres per joint): (dof,) for all points,
                (N, dof) one per point, or None for a static body.
+            conservative: subtract ``safety_margin`` metres, so that the answer is at most the true distance
+               for all but the share of points the margin was measured to leave out.
         Returns:
             distance (N,) metres, positive outside, and gradient (N, 3), as numpy arrays when x is numpy,
             torch tensors (on x's device) when x is a tensor.
         """
         x_t, q_t, as_torch = self._prepare(x, q)
         distance, gradient = self._query(x_t, q_t)
+        if conservative and self.safety_margin:
+            distance = distance - self.safety_margin
         if as_torch:
             return distance, gradient
         return distance.detach().cpu().numpy(), gradient.detach().cpu().numpy()
@@ -149,6 +155,11 @@ class LearnedField(Field):
             self.joint_limits = np.asarray(limits, dtype=np.float64).reshape(-1, 2)
 
     @property
+    def safety_margin(self) -> float:
+        """Metres: the margin measured when the model was evaluated (its metadata), 0 if it never was."""
+        return float((self.metadata.get("safety_margin") or {}).get("metres") or 0.0)
+
+    @property
     def centre(self) -> np.ndarray:
         """(3,) x_c in metres, as stored with the network."""
         return self.net.centre.detach().cpu().numpy().astype(float)
@@ -198,6 +209,7 @@ class MirroredField(Field):
         if axis not in (0, 1, 2):
             raise ValueError(f"axis must be 0, 1 or 2 (the plane x, y or z = 0), got {axis}")
         self.field = field
+        self.safety_margin = field.safety_margin
         self.body_name = f"{field.body_name} mirrored"
         self.joint_names = field.joint_names
         self.joint_limits = field.joint_limits
