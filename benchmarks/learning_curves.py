@@ -25,7 +25,10 @@ def runs_in(path: Path) -> list[Path]:
 
 
 def label(run: Path) -> str:
-    return f"{run.parent.name}/{run.name}" if run.name.startswith("seed-") else run.name
+    """The run's name with the folder it came from: ``choices-a/redsdf``, ``compare/redsdf/seed-1``."""
+    if run.name.startswith("seed-"):
+        return f"{run.parent.parent.name}/{run.parent.name}/{run.name}"
+    return f"{run.parent.name}/{run.name}"
 
 
 def row(run: Path) -> str:

@@ -332,9 +332,10 @@ def test_train_again_with_the_same_settings_keeps_the_model(capsys, tmp_path, da
     code, _, err = run(capsys, "train", data, "--out", out, *TRAIN_ARGS)
     assert code == 0, err
     weights = (out / "model.safetensors").read_bytes()
+    best = json.loads((out / "model.json").read_text())["training"]["best_epoch"]
     code, stdout, err = run(capsys, "train", data, "--out", out, *TRAIN_ARGS)
     assert code == 0, f"rerunning a finished training failed: {err}"
-    assert "best epoch 2" in stdout, stdout
+    assert f"best epoch {best}," in stdout, stdout
     assert (out / "model.safetensors").read_bytes() == weights, "a finished training changed when run again"
     assert redsdf.load(out).distance(np.zeros((3, 3)))[0].shape == (3,)
 

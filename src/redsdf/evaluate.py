@@ -262,8 +262,7 @@ def format_report(report: dict) -> str:
     labels = {"near": f"|d| < {report['config']['near'] * 100:g} cm",
               "mid": f"{report['config']['near'] * 100:g} to {report['config']['mid'] * 100:g} cm",
               "far": f"over {report['config']['mid'] * 100:g} cm"}
-    labels.update({band: band[4:].replace("_", " to ").replace("over to ", "over ").replace("r", " r")
-                   for band in report if band.startswith("far_")})
+    labels.update({band: _radial_label(band) for band in report if band.startswith("far_")})
     labels["all"] = "all"
     for band, label in labels.items():
         b = report[band]
@@ -304,6 +303,12 @@ def format_report(report: dict) -> str:
     elif "chamfer_mm" in report:
         lines.append(f"Chamfer distance, learned 0-level set to mesh: {report['chamfer_mm']:.2f} mm")
     return "\n".join(lines) + "\n"
+
+
+def _radial_label(band: str) -> str:
+    """``far_1_3r`` -> ``1 to 3 r``, ``far_over_5r`` -> ``over 5 r`` (the sub-band names of ``compare``)."""
+    words = band[len("far_"):-1].split("_")
+    return (f"over {words[1]} r" if words[0] == "over" else f"{words[0]} to {words[1]} r") + " from x_c"
 
 
 def _percent(value: float | None) -> str:

@@ -263,12 +263,16 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
         state["seconds"] = time.monotonic() - started
         state["log"].append({"epoch": epoch + 1, "steps": last - first, "seconds": round(state["seconds"], 2),
                              "lr": scheduler.get_last_lr()[0], "train": train_terms, "val": val_terms})
-        if val_terms[config.select_on] < state["best"]:
+        # Only whole epochs compete for the best checkpoint, so that a run resumed after an interruption picks
+        # what the uninterrupted run picks; a run stopped within its first epoch still leaves a model.
+        if finished and val_terms[config.select_on] < state["best"]:
             state.update(best=val_terms[config.select_on], best_epoch=epoch + 1, since_best=0)
             if writer:
                 checkpoint.save(model, out, extra=_training_record(dataset, split, config, state))
         elif finished:
             state["since_best"] += 1
+        elif state["best_epoch"] < 0 and writer:
+            checkpoint.save(model, out, extra=_training_record(dataset, split, config, state))
         if writer:
             resume.save(net, optimiser, scheduler, state)
             write_text(out / "training_log.json", json.dumps(state["log"], indent=1))

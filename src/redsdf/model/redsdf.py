@@ -77,7 +77,11 @@ class ReDSDFNet(nn.Module):
             [nn.Linear(3 + dof, width)] + [nn.Linear(width, width) for _ in range(config.layers - 1)])
         self.f_out = nn.Linear(width, 1)
         self.branch = nn.Sequential(nn.Linear(width, config.branch), nn.ReLU(), nn.Linear(config.branch, 2))
-        with torch.no_grad():  # start at alpha = alpha_init and rho mid-range: a live blend, not a saturated one
+        with torch.no_grad():
+            if config.radial_prior:  # start near the field of a ball of radius r / 2 around x_c (zero where
+                # sqrt(||x - x_c||^2 + r^2) = sqrt(1.25) r), so that even a short training has a 0-level set
+                self.f_out.bias.fill_(-(1.25 ** 0.5))
+            # Start at alpha = alpha_init and rho mid-range: a live blend, not a saturated one.
             self.branch[2].bias[0] = float(torch.log(torch.expm1(torch.tensor(config.alpha_init - config.alpha_offset))))
             self.branch[2].bias[1] = 0.0
         self.register_buffer("centre", torch.zeros(3))
