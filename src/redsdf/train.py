@@ -312,12 +312,15 @@ def _train_epoch(net, dataset: Dataset, train_rows: np.ndarray, config: TrainCon
     for step in range(first_step, steps):
         start = (step * config.batch_size) % len(order)
         picked = np.sort(train_rows[order[start:start + config.batch_size]])
-        picked = picked[part[0]::part[1]]  # this process's share of the batch (all of it without DDP)
-        batch = batch_tensors(dataset.take(picked), dataset.configs)
-        # Rows are read in index order (fastest); the loss's gradient rows are the first ones, so shuffle first.
-        shuffle = torch.from_numpy(np.random.default_rng([config.seed, epoch, step]).permutation(len(picked)))
-        batch = {k: v[shuffle] for k, v in batch.items()}
-        out = net(batch["x"], batch["q"], gradient_rows=round(loss_config.gradient_share * len(picked)))
+        # A random share of the batch carries the loss's gradient terms (the first rows of the network's input).
+        # The choice is made over the whole batch and each process takes its share of both kinds, so that DDP
+        # follows the single-process run.
+        shuffled = np.random.default_rng([config.seed, epoch, step]).permutation(len(picked))
+        with_gradient = round(loss_config.gradient_share * len(picked))
+        rank, world = part
+        mine = np.concatenate([shuffled[:with_gradient][rank::world], shuffled[with_gradient:][rank::world]])
+        batch = batch_tensors(dataset.take(picked[mine]), dataset.configs)
+        out = net(batch["x"], batch["q"], gradient_rows=len(shuffled[:with_gradient][rank::world]))
         terms = METHODS[config.method].loss_fn(out, batch["distance"], batch["normal"], batch["weight"], loss_config)
         optimiser.zero_grad(set_to_none=True)
         terms["total"].backward()
