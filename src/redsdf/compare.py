@@ -21,7 +21,7 @@ from redsdf.train import TrainConfig, train
 PAPER_RECIPE = {"model": {"hidden": 512, "blend_units": "metres", "rho_low": 0.5, "rho_high": 1.5,
                           "radial_prior": False},
                 "loss": {"normal_loss": "paper", "normal_share": 1.0}, "data": {"labels": "level"}}
-# Each method by name: the trainable method, and what differs from its defaults (model, loss and data).
+# Each method by name: the trainable method, and what differs from its defaults (model, loss, data and training).
 VARIANTS: dict[str, tuple[str, dict]] = {
     "redsdf": ("redsdf", {}),
     "redsdf-paper": ("redsdf", PAPER_RECIPE),  # the recipe before issue 9, as one variant
@@ -36,6 +36,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "redsdf-near-rows": ("redsdf", {"data": {"near_fraction": 0.5}}),  # plus DeepSDF-like rows near the surface
     "redsdf-512": ("redsdf", {"model": {"hidden": 512}}),  # the paper's width (III-A)
     "redsdf-128": ("redsdf", {"model": {"hidden": 128}}),
+    "redsdf-batch-1024": ("redsdf", {"train": {"batch_size": 1024}}),
+    "redsdf-batch-16384": ("redsdf", {"train": {"batch_size": 16384}}),
     "redsdf-no-blend": ("redsdf", {"model": {"blend": False}}),  # a plain MLP: no sigma, alpha, rho
     "redsdf-no-rho": ("redsdf", {"loss": {"gamma": 0.0}}),  # without the rho regulariser
     "redsdf-no-normals": ("redsdf", {"loss": {"normal_weight": 0.0}}),  # without the normal terms of eq. 4
@@ -83,7 +85,7 @@ def train_config(name: str, config: CompareConfig, seed: int = 0) -> TrainConfig
     base = TrainConfig.for_method(method, batch_size=config.batch_size, steps_per_epoch=config.steps_per_epoch,
                                   threads=config.threads, progress=config.progress, patience=10**9, seed=seed)
     return replace(base, model=replace(base.model, **overrides.get("model", {})),
-                   loss=replace(base.loss, **overrides.get("loss", {})))
+                   loss=replace(base.loss, **overrides.get("loss", {})), **overrides.get("train", {}))
 
 
 def compare(source: str | os.PathLike | Body, out: str | os.PathLike, config: CompareConfig | None = None) -> dict:
