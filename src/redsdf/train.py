@@ -318,9 +318,10 @@ def _train_epoch(net, dataset: Dataset, train_rows: np.ndarray, config: TrainCon
         shuffled = np.random.default_rng([config.seed, epoch, step]).permutation(len(picked))
         with_gradient = round(loss_config.gradient_share * len(picked))
         rank, world = part
-        mine = np.concatenate([shuffled[:with_gradient][rank::world], shuffled[with_gradient:][rank::world]])
+        mine_with = shuffled[:with_gradient][rank::world]
+        mine = np.concatenate([mine_with, shuffled[with_gradient:][rank::world]])
         batch = batch_tensors(dataset.take(picked[mine]), dataset.configs)
-        out = net(batch["x"], batch["q"], gradient_rows=len(shuffled[:with_gradient][rank::world]))
+        out = net(batch["x"], batch["q"], gradient_rows=len(mine_with))
         terms = METHODS[config.method].loss_fn(out, batch["distance"], batch["normal"], batch["weight"], loss_config)
         optimiser.zero_grad(set_to_none=True)
         terms["total"].backward()

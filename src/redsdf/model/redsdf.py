@@ -12,11 +12,11 @@ from redsdf.model.field import FieldOutput, forward_with_gradient
 
 @dataclass
 class ReDSDFConfig:
-    """Architecture of the network; defaults are the paper's (III-A, Fig. 2)."""
+    """Architecture of the network; the paper's (III-A, Fig. 2) where the comments do not say otherwise."""
 
     hidden: int = 256  # width of every hidden layer. The paper's is 512 (III-A); on this project's CPU a 256-wide
-    # network takes three times the steps in the same time and was more accurate at every budget measured
-    # (docs/training.md: 2.9 against 4.2 mm within 3 cm on the table after 5 minutes)
+    # network takes three times the steps in the same time (docs/training.md, table after 5 minutes: 3.29 against
+    # 4.18 mm within 3 cm; 128 wide was better still there, not yet compared at 30 minutes)
     layers: int = 5  # number of hidden layers (III-A)
     branch: int = 32  # width of the layer that computes alpha and rho (III-A)
     branch_from: int = 2  # hidden layer whose features feed that branch (III-A: the second)
@@ -131,7 +131,7 @@ class ReDSDFNet(nn.Module):
         if not self.config.blend:
             return f, None, None, None
         alpha, rho = self._alpha_rho(branch_input)
-        s = torch.sigmoid(alpha * (radius / self.blend_scale - rho))
+        s = self._weight(alpha, rho, radius)
         penalty = (rho - self.config.rho_low).square() if self.config.blend_units == "body" else rho.square()
         return (1 - s) * f + s * radius, alpha, rho, penalty
 
@@ -141,6 +141,10 @@ class ReDSDFNet(nn.Module):
         rho = self.config.rho_low + (self.config.rho_high - self.config.rho_low) * torch.sigmoid(rho_raw)
         return alpha, rho
 
+    def _weight(self, alpha: torch.Tensor, rho: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
+        """s = sigmoid(alpha (||x - x_c|| / scale - rho)) (eq. 2), radius (N,) metres."""
+        return torch.sigmoid(alpha * (radius / self.blend_scale - rho))
+
     def blend_weight(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """(N,) s of eq. 2, the weight of ||x - x_c|| in the distance (0 without the blend, where d = f)."""
         with torch.no_grad():
@@ -149,9 +153,7 @@ class ReDSDFNet(nn.Module):
             h = self.features(x, q)
             for layer in self.hidden[:self.config.branch_from]:
                 h = torch.relu(layer(h))
-            alpha, rho = self._alpha_rho(h)
-            radius = torch.linalg.vector_norm(x - self.centre, dim=1)
-            return torch.sigmoid(alpha * (radius / self.blend_scale - rho))
+            return self._weight(*self._alpha_rho(h), torch.linalg.vector_norm(x - self.centre, dim=1))
 
     def forward(self, x: torch.Tensor, q: torch.Tensor, create_graph: bool | None = None,
                 gradient_rows: int | None = None) -> FieldOutput:
