@@ -12,7 +12,7 @@ import numpy as np
 import trimesh
 
 from redsdf.errors import InputError, MeshError
-from redsdf.geometry.bodies import clean_part, example_robot_data_root, resolve_package_uri
+from redsdf.geometry.bodies import clean_part, closed_pieces, example_robot_data_root, resolve_package_uri
 from redsdf.geometry.kinematics import MOVABLE, Joint
 
 
@@ -117,7 +117,7 @@ def parse_urdf(path: Path) -> ParsedURDF:
     joints = [_joint(j) for j in robot.joints]
     geometry = {}
     for link in robot.links:
-        meshes = [m for m in (_visual_mesh(v, link.name, path) for v in link.visuals) if m is not None]
+        meshes = [piece for v in link.visuals for piece in _visual_pieces(v, link.name, path)]
         if meshes:
             geometry[link.name] = meshes
     if not geometry:
@@ -143,8 +143,9 @@ def _joint(j) -> Joint:
     return Joint(j.name, kind, j.parent, j.child, origin, axis, lower, upper, mimic, velocity)
 
 
-def _visual_mesh(visual, link: str, urdf: Path) -> trimesh.Trimesh | None:
-    """One visual in its link's frame, cleaned; None for geometry without faces."""
+def _visual_pieces(visual, link: str, urdf: Path) -> list[trimesh.Trimesh]:
+    """One visual in its link's frame as its closed pieces, cleaned (``closed_pieces``); none for geometry
+    without faces."""
     geometry = visual.geometry
     if geometry.mesh is not None:
         file = Path(resolve_package_uri(geometry.mesh.filename, urdf.parent))
@@ -160,11 +161,10 @@ def _visual_mesh(visual, link: str, urdf: Path) -> trimesh.Trimesh | None:
     elif geometry.sphere is not None:
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=geometry.sphere.radius)
     else:
-        return None
+        return []
     if visual.origin is not None:
         mesh.apply_transform(np.asarray(visual.origin, dtype=np.float64))
-    mesh = clean_part(mesh)
-    return mesh if len(mesh.faces) else None
+    return closed_pieces(clean_part(mesh))
 
 
 def match_names(patterns: tuple[str, ...], names: list[str], what: str) -> list[str]:
