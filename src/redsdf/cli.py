@@ -223,6 +223,9 @@ def cmd_fit(args) -> None:
         if not args.urdf:
             raise RedsdfError("fit urdf needs a URDF file or robot name: redsdf fit urdf URDF_OR_NAME --out MODEL")
         return cmd_fit_urdf(args)
+    if args.kind == "links":
+        raise RedsdfError("--kind links composes the links of an articulated body: redsdf fit urdf URDF_OR_NAME "
+                          "--out MODEL --kind links")
     if args.urdf:
         raise RedsdfError(f"unexpected argument '{args.urdf}' after the mesh; did you mean: redsdf fit urdf {args.urdf}?")
     config = budget(args.budget)
@@ -239,6 +242,8 @@ def cmd_fit_urdf(args) -> None:
     from redsdf.fit import articulated_budget, fit_articulated
 
     body = _articulated_body(args, args.urdf)
+    if args.kind == "links":
+        return _fit_links(args, body)
     config = articulated_budget(args.budget)
     config = replace(config, data=_articulated_data_config(args, config.data),
                      train=_train_config(args, config.train), workers=args.workers)
@@ -249,6 +254,22 @@ def cmd_fit_urdf(args) -> None:
     report = fit_articulated(body, args.out, config, ray_address=args.ray)
     print(format_report(report), end="")
     print(f"model, report and pictures in {args.out}")
+
+
+def _fit_links(args, body) -> None:
+    from redsdf.evaluate import format_report
+    from redsdf.fit_links import fit_links, link_budget
+
+    config = link_budget(args.budget)
+    config = replace(config, data=_data_config(args, config.data), train=_train_config(args, config.train))
+    for name in ("train_minutes", "eval_configs"):
+        if getattr(args, name) is not None:
+            config = replace(config, **{name: getattr(args, name)})
+    if args.smooth is not None:
+        config = replace(config, composition=replace(config.composition, smooth=args.smooth))
+    report = fit_links(body, args.out, config)
+    print(format_report(report), end="")
+    print(f"per-link model, report and pictures in {args.out}")
 
 
 def cmd_compare(args) -> None:
@@ -413,6 +434,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="training time: tiny: seconds (tests); minute: a rough model; default: 30 min; hour: a good model")
     ft.add_argument("--train-minutes", type=float, help="override the budget's training time")
     ft.add_argument("--eval-configs", type=int, help="articulated bodies: held-out configurations evaluated")
+    ft.add_argument("--kind", choices=("network", "links"), default="network",
+                    help="articulated bodies: one network d(x, q) (the paper's), or one static network per rigid "
+                         "group of links composed through the kinematics (per-link data and training; --points "
+                         "and the training options apply to each group)")
+    ft.add_argument("--smooth", type=float, metavar="METRES", help="with --kind links: the smooth minimum's k "
+                    "(default 0: the exact minimum over links)")
     _add_urdf_options(ft)
     _add_data_options(ft)
     _add_train_options(ft)

@@ -217,6 +217,14 @@ def articulated_budget(name: str) -> ArticulatedFitConfig:
     return presets[name]
 
 
+def held_out_configurations(body, count: int, seed: int = 0) -> np.ndarray:
+    """(count, dof) collision-free configurations drawn with seed [seed, 1000003], which no training shard uses
+    (shard k draws with [seed, k]): the held-out set of both kinds of articulated model."""
+    from redsdf.geometry.articulated import sample_configurations
+
+    return sample_configurations(body, count, seed=[seed, 1_000_003])[0]
+
+
 def fit_articulated(body, out: str | os.PathLike, config: ArticulatedFitConfig | None = None,
                     ray_address: str | None = None) -> dict:
     """Fit a ReDSDF d(x, q) to an articulated body and evaluate it on configurations it never saw.
@@ -225,7 +233,6 @@ def fit_articulated(body, out: str | os.PathLike, config: ArticulatedFitConfig |
     pictures/ (at the reference configuration) and fit_config.json. Rerunning resumes every stage.
     """
     from redsdf.generate import build_articulated
-    from redsdf.geometry.articulated import sample_configurations
     from redsdf.pictures import write_pictures
 
     config = config or articulated_budget("default")
@@ -237,7 +244,7 @@ def fit_articulated(body, out: str | os.PathLike, config: ArticulatedFitConfig |
         config = replace(config, train=timed(config.train, dataset, config.train_minutes, out))
     write_text(out / "fit_config.json", json.dumps(asdict(config), indent=1))
     model = train(dataset, out, config.train)
-    held_out, _ = sample_configurations(body, config.eval_configs, seed=[config.data.seed, 1_000_003])
+    held_out = held_out_configurations(body, config.eval_configs, config.data.seed)
     report = evaluate_configurations(model, body, held_out, config.eval, progress=config.train.progress)
     record_evaluation(model, out, report)
     write_pictures(model, body.posed(body.default_q), out / "pictures", q=body.default_q,

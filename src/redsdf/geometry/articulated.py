@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -22,6 +23,15 @@ from redsdf.validation import check_points
 # inside it. Meshes of neighbouring links often overlap by a fraction of a millimetre at their joints.
 COLLISION_DEPTH = 0.002  # metres
 _COLLISION_POINTS_PER_M2 = 4000  # surface points per square metre of each link tested against the others
+
+
+@dataclass(frozen=True)
+class RigidGroup:
+    """Links that no value of q moves relative to each other, as one static body in the frame of ``frame``."""
+
+    frame: str  # a link of the chain: the group's geometry is fixed in its frame
+    links: tuple[str, ...]  # the links with geometry in the group
+    body: Body  # their meshes in ``frame``'s frame, metres
 
 
 class ArticulatedBody(Reach):
@@ -121,6 +131,22 @@ class ArticulatedBody(Reach):
         q = self.check_q(q)
         poses = self.chain.forward(torch.from_numpy(q))[:, self._chain_index].numpy()
         return self.base @ poses
+
+    def rigid_groups(self) -> list[RigidGroup]:
+        """The links grouped by the frame that carries them (``Chain.rigid_frame``), in chain order: a base with
+        its wheels and covers is one group, each arm link with what is fixed to it another."""
+        chain_poses = self.chain.forward(torch.from_numpy(self.default_q[None]))[0].numpy()
+        by_frame: dict[str, list[int]] = {}
+        for k, name in enumerate(self.link_names):
+            by_frame.setdefault(self.chain.rigid_frame(name), []).append(k)
+        groups = []
+        for frame in sorted(by_frame, key=self.chain.link_index.get):
+            to_frame = np.linalg.inv(chain_poses[self.chain.link_index[frame]])
+            parts = tuple(part.copy().apply_transform(to_frame @ chain_poses[self._chain_index[k]])
+                          for k in by_frame[frame] for part in self.links[k].parts)
+            links = tuple(self.link_names[k] for k in by_frame[frame])
+            groups.append(RigidGroup(frame, links, Body(f"{self.name}:{frame}", parts)))
+        return groups
 
     def posed(self, q) -> Body:
         """The body in configuration q (dof,) as a static Body, every link a part in the base frame."""

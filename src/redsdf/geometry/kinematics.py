@@ -31,6 +31,24 @@ class Joint:
     def unit(self) -> str:
         return "m" if self.type == "prismatic" else "rad"
 
+    def to_dict(self) -> dict:
+        """JSON-able: the origin as 16 numbers row by row, an infinite velocity limit as None."""
+        return {"name": self.name, "type": self.type, "parent": self.parent, "child": self.child,
+                "origin": np.asarray(self.origin, dtype=float).ravel().tolist(),
+                "axis": np.asarray(self.axis, dtype=float).tolist(), "lower": self.lower, "upper": self.upper,
+                "mimic": None if self.mimic is None else list(self.mimic),
+                "velocity": None if np.isinf(self.velocity) else self.velocity}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "Joint":
+        mimic = values.get("mimic")
+        velocity = values.get("velocity")
+        return cls(values["name"], values["type"], values["parent"], values["child"],
+                   np.asarray(values["origin"], dtype=np.float64).reshape(4, 4),
+                   np.asarray(values["axis"], dtype=np.float64), float(values["lower"]), float(values["upper"]),
+                   None if mimic is None else (str(mimic[0]), float(mimic[1]), float(mimic[2])),
+                   float("inf") if velocity is None else float(velocity))
+
 
 class Chain:
     """The kinematic tree of a robot, evaluated for a batch of configurations at once.
@@ -92,6 +110,20 @@ class Chain:
     @property
     def dof(self) -> int:
         return len(self.joint_names)
+
+    def to_dict(self) -> dict:
+        """JSON-able description that ``from_dict`` rebuilds exactly, limits included (a checkpoint's kinematics,
+        so that a model needs no URDF to answer queries)."""
+        return {"joints": [j.to_dict() for j in self.joints.values()], "joint_names": list(self.joint_names),
+                "fixed_values": self.fixed_values, "lower": self.lower.tolist(), "upper": self.upper.tolist()}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "Chain":
+        chain = cls([Joint.from_dict(j) for j in values["joints"]], tuple(values["joint_names"]),
+                    {k: float(v) for k, v in values["fixed_values"].items()})
+        chain.lower = np.asarray(values["lower"], dtype=np.float64)
+        chain.upper = np.asarray(values["upper"], dtype=np.float64)
+        return chain
 
     def check(self, q: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
         """q as a float64 (B, dof) array; raises InputError naming the first joint outside its limits."""
@@ -241,6 +273,15 @@ class Chain:
         for k in range(start + 1, len(self.link_names)):
             inside[k] = self._parent[k] >= 0 and inside[self._parent[k]]
         return [self.link_names[k] for k in np.flatnonzero(inside)]
+
+    def rigid_frame(self, link: str) -> str:
+        """The nearest link at or above ``link`` whose joint q moves (the root if none): no value of q moves
+        ``link`` relative to it."""
+        moved = {driven for name in self.joint_names for driven, _ in self._driven_by(name)}
+        k = self.link_index[link]
+        while self._parent[k] >= 0 and self._joint_of[k].name not in moved:
+            k = self._parent[k]
+        return self.link_names[k]
 
     def parent_of(self, link: str) -> str | None:
         parent = self._parent[self.link_index[link]]

@@ -44,6 +44,10 @@ def save(model: LearnedField, directory: str | os.PathLike, extra: dict | None =
     """
     from safetensors.torch import save_file
 
+    from redsdf.model.links import LinkField
+
+    if isinstance(model, LinkField):  # the per-link kind writes its groups and kinematics
+        return model.save(directory, extra)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     net = model.net
@@ -95,12 +99,13 @@ def read_metadata(directory: str | os.PathLike) -> dict:
     return metadata
 
 
-def load(directory: str | os.PathLike, body: str | None = None) -> LearnedField:
+def load(directory: str | os.PathLike, body: str | None = None):
     """Load a checkpoint folder, or a shipped model by name (``table``, ``human``); with ``body`` given,
     refuse a checkpoint made for another body.
 
     A ReDSDF comes back as a FastField: ``distance`` runs the fused query without autograd (the same numbers,
     tested against autograd, in about two thirds of the time); its ``net`` is the network, for training.
+    A per-link checkpoint (model.json kind "links") comes back as a LinkField.
     """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
@@ -110,6 +115,10 @@ def load(directory: str | os.PathLike, body: str | None = None) -> LearnedField:
     body_meta = metadata.get("body", {})
     if body is not None and body_meta.get("name") != body:
         raise CheckpointError(f"checkpoint {directory} models body '{body_meta.get('name')}', not '{body}'")
+    if metadata.get("kind") == "links":
+        from redsdf.model import links
+
+        return links.load(Path(directory), metadata)
     try:
         arch = dict(metadata["architecture"])
         name = arch.pop("name", "redsdf")

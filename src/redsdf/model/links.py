@@ -1,0 +1,335 @@
+"""The per-link kind of model: one small static field per rigid group of links, learned once in the group's own
+frame, composed through the batched kinematics.
+
+A link's shape does not depend on q; only where it is does. So instead of one network that learns how every
+surface moves with q (``ReDSDFNet`` with dof > 0), ``LinkField`` asks each group's field in that group's frame
+and takes the minimum over groups (the body is their union), then blends into the distance to the body's
+centre far away as eq. 1-2 do, so that any scale still holds:
+
+    d(x, q) = (1 - s) min_g d_g(T_g(q)^-1 x) + s ||x - x_c||,    s = sigmoid(alpha (||x - x_c|| / R - rho))
+
+with R the body's bounding radius and (alpha, rho) fixed (``CompositionConfig``). A group whose bounding sphere
+lies farther from x than the nearest group's far side cannot hold the minimum and is not asked; beyond the
+blend (s = 1 to float32) no group is. The gradient in x is each group's gradient turned back into the base
+frame; the gradient in q is -(grad_x d_g) . J_g(x), with J_g(x) the velocity of x as a point fixed to the
+group (the closed-form point Jacobians of the chain). With ``smooth`` > 0 the minimum is the smooth one,
+-k log sum exp(-d_g / k), so that the gradient stays continuous across link boundaries.
+
+Peers: RDF (Li et al. 2023, Bernstein polynomials per link), RNDF (ICRA 2025, per-link network outputs).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from redsdf.errors import InputError
+from redsdf.geometry.kinematics import Chain
+from redsdf.model.field import Field
+
+KIND = "links"  # model.json "kind" of a per-link checkpoint
+LinkQuery = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]  # x (M, 3) group frame -> d (M,), grad (M, 3)
+_FAR = 1.0 - 1e-6  # s above this: the blend alone answers, no group is asked
+
+
+@dataclass(frozen=True)
+class CompositionConfig:
+    """How the groups' fields make the body's."""
+
+    smooth: float = 0.0  # metres: k of the smooth minimum; 0 is the exact minimum. The smooth minimum is at
+    # most k log(number of groups near x) below the minimum
+    blend_radii: float = 10.0  # rho of eq. 2, in body radii: beyond it the body hands over to ||x - x_c||.
+    # The groups' own fields blend into their own centres' distances, right at any scale already; the body's
+    # blend makes the far answer cost nothing (no group is asked where s = 1)
+    blend_sharpness: float = 2.0  # alpha of eq. 2 per body radius: s < 1e-4 within 5 radii of x_c
+
+    def __post_init__(self) -> None:
+        if self.smooth < 0 or self.blend_radii <= 0 or self.blend_sharpness <= 0:
+            raise ValueError(f"need smooth >= 0, blend_radii > 0 and blend_sharpness > 0, got {asdict(self)}")
+
+
+@dataclass
+class LinkGroup:
+    """One rigid group: where it sits on the chain, its bounding sphere in its frame, and its field there."""
+
+    name: str  # the chain link whose frame holds the group
+    centre: np.ndarray  # (3,) metres, bounding-sphere centre in the group frame
+    radius: float  # metres
+    query: LinkQuery
+    value: Callable[[torch.Tensor], torch.Tensor] | None = None  # x (M, 3) -> d (M,), when cheaper than query
+    net: torch.nn.Module | None = None  # the learned field, for checkpoints
+
+
+class LinkField(Field):
+    """The distance to an articulated body as the minimum over its rigid groups' fields (module docstring).
+
+    Args:
+        chain: the body's kinematics; q holds ``chain.joint_names``.
+        groups: one LinkGroup per rigid group (``ArticulatedBody.rigid_groups``), in any order.
+        base: (4, 4) pose of the chain's root in the body's base frame (a y-up model turned z-up).
+        centre: (3,) x_c in the base frame, metres; radius: R, metres (the body's reach).
+    """
+
+    def __init__(self, chain: Chain, groups: list[LinkGroup], base: np.ndarray, centre: np.ndarray, radius: float,
+                 body_name: str = "", config: CompositionConfig | None = None, metadata: dict | None = None):
+        if not groups:
+            raise ValueError("a LinkField needs at least one group")
+        unknown = [g.name for g in groups if g.name not in chain.link_index]
+        if unknown:
+            raise ValueError(f"groups on links the chain does not have: {', '.join(unknown)}")
+        self.chain, self.groups = chain, list(groups)
+        self.config = config or CompositionConfig()
+        self.body_name, self.joint_names = body_name, tuple(chain.joint_names)
+        self.joint_limits = np.stack([chain.lower, chain.upper], axis=1) if self.joint_names else None
+        self.metadata = metadata or {}
+        base = np.asarray(base, dtype=np.float64)
+        self._base_rotation = torch.tensor(base[:3, :3], dtype=torch.float32)
+        self._base_translation = torch.tensor(base[:3, 3], dtype=torch.float32)
+        self._centre = torch.tensor(np.asarray(centre, dtype=np.float64), dtype=torch.float32)
+        self.radius = float(radius)
+        self._frames = np.array([chain.link_index[g.name] for g in self.groups])
+        self._group_centres = torch.tensor(np.array([g.centre for g in self.groups]), dtype=torch.float32)
+        self._group_radii = torch.tensor([g.radius for g in self.groups], dtype=torch.float32)
+
+    @property
+    def centre(self) -> np.ndarray:
+        """(3,) x_c in metres, base frame."""
+        return self._centre.numpy().astype(float)
+
+    @property
+    def safety_margin(self) -> float:
+        """Metres: the margin measured when the model was evaluated (its metadata), 0 if it never was."""
+        return float((self.metadata.get("safety_margin") or {}).get("metres") or 0.0)
+
+    # --- the Field contract -------------------------------------------------------------------------------------
+
+    def _query(self, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        distance, gradient, _ = self._compose(x, q, gradient=True)
+        return distance, gradient
+
+    def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        return self._compose(x, q, gradient=False)[0]
+
+    def distance_with_q_gradient(self, x, q):
+        """Distance (N,), gradient in x (N, 3) and gradient in q (N, dof) for one configuration q (dof,).
+
+        d distance / d q is -(grad_x d_g) . J_g(x) of the group g holding the minimum (a weighted sum over
+        groups for the smooth minimum), J_g(x) the velocity of x as a point fixed to that group: radians or
+        metres per joint, in ``joint_names`` order. Same array kinds as ``distance``.
+        """
+        x_t, q_t, as_torch = self._prepare(x, q)
+        if len(q_t) and not torch.equal(q_t, q_t[:1].expand_as(q_t)):
+            raise InputError("the q-gradient takes one configuration for all points")
+        distance, gradient, parts = self._compose(x_t, q_t, gradient=True)
+        q_gradient = self._q_gradient(q_t[:1], *parts)
+        outputs = (distance, gradient, q_gradient)
+        return outputs if as_torch else tuple(t.detach().cpu().numpy() for t in outputs)
+
+    # --- composition ----------------------------------------------------------------------------------------------
+
+    def _compose(self, x: torch.Tensor, q: torch.Tensor, gradient: bool):
+        """Distance (N,), gradient (N, 3) in the base frame, and what the q-gradient needs."""
+        x_root = (x - self._base_translation) @ self._base_rotation  # base frame -> chain root frame
+        one_q = len(q) == 0 or torch.equal(q, q[:1].expand_as(q))
+        poses = self.chain.forward(q[:1] if one_q else q)[:, self._frames]  # (1 or N, G, 4, 4)
+        rotation, translation = poses[..., :3, :3], poses[..., :3, 3]
+        if one_q:
+            local = (x_root[None] - translation[0, :, None]) @ rotation[0]  # (G, N, 3)
+        else:
+            local = torch.einsum("ngji,ngj->gni", rotation, x_root[:, None] - translation)
+        offset = x_root - self._centre_root
+        reach = offset.norm(dim=1)
+        s = torch.sigmoid(self.config.blend_sharpness * (reach / self.radius - self.config.blend_radii))
+        distances = torch.full(local.shape[:2], torch.inf)
+        gradients = torch.zeros(*local.shape[:2], 3) if gradient else None
+        for asked in self._candidates(local, s, distances):  # first the nearest sphere's group, then the rest
+            for k, group in enumerate(self.groups):
+                rows = torch.nonzero(asked[k]).squeeze(1)
+                if len(rows) == 0:
+                    continue
+                if not gradient:
+                    distances[k, rows] = group.value(local[k, rows]) if group.value else group.query(local[k, rows])[0]
+                    continue
+                distances[k, rows], g = group.query(local[k, rows])
+                if one_q:  # back to the root frame: grad_root = R grad_local
+                    gradients[k, rows] = g @ rotation[0, k].T
+                else:
+                    gradients[k, rows] = (rotation[rows, k] @ g.unsqueeze(-1)).squeeze(-1)
+        links, weights = self._minimum(distances, reach)
+        distance = (1 - s) * links + s * reach
+        if not gradient:
+            return distance, None, None
+        link_gradient = (weights.unsqueeze(-1) * gradients).sum(dim=0)
+        direction = offset / reach.clamp_min(1e-12).unsqueeze(1)
+        ds = (s * (1 - s) * self.config.blend_sharpness / self.radius).unsqueeze(1) * direction
+        total = (1 - s).unsqueeze(1) * link_gradient + s.unsqueeze(1) * direction + (reach - links).unsqueeze(1) * ds
+        return distance, total @ self._base_rotation.T, (local, gradients, weights, s)
+
+    @property
+    def _centre_root(self) -> torch.Tensor:
+        return (self._centre - self._base_translation) @ self._base_rotation
+
+    def _candidates(self, local: torch.Tensor, s: torch.Tensor, distances: torch.Tensor):
+        """(G, N) bool masks of the groups to ask, in two rounds (branch and bound): first, at each point, the group
+        whose bounding sphere comes nearest; then every other group whose sphere could still hold something
+        nearer than that answer (``distances``, filled in between). None past the blend. On TIAGo++ the second
+        round asks about one group for every 30 points, against 6 of 9 groups per point for the spheres alone."""
+        gap = (local - self._group_centres[:, None]).norm(dim=2)  # (G, N)
+        lower = gap - self._group_radii[:, None]  # no surface of the group is nearer than this
+        near = s <= _FAR
+        first = torch.zeros_like(lower, dtype=torch.bool).scatter_(0, lower.argmin(dim=0, keepdim=True), True)
+        first &= near
+        yield first
+        best = distances.min(dim=0).values
+        # The smooth minimum weighs a group 10 k farther by exp(-10): keep those within its reach.
+        yield (lower <= best + 10 * self.config.smooth) & ~first & near
+
+    def _minimum(self, distances: torch.Tensor, reach: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The (smooth) minimum over groups (N,) and each group's weight in it (G, N); rows no group was asked
+        for (past the blend) get ``reach``, which the blend then ignores."""
+        nobody = torch.isinf(distances).all(dim=0)
+        if self.config.smooth > 0:
+            k = self.config.smooth
+            scaled = -distances / k
+            minimum = -k * torch.logsumexp(scaled, dim=0)
+            weights = torch.softmax(scaled, dim=0)
+        else:
+            minimum, index = distances.min(dim=0)
+            weights = torch.zeros_like(distances).scatter_(0, index[None], 1.0)
+        weights = torch.where(nobody[None], torch.zeros_like(weights), torch.nan_to_num(weights))
+        return torch.where(nobody, reach, minimum), weights
+
+    def _q_gradient(self, q: torch.Tensor, local: torch.Tensor, gradients: torch.Tensor, weights: torch.Tensor,
+                    s: torch.Tensor) -> torch.Tensor:
+        """(N, dof) d distance / d q for one configuration q (1, dof)."""
+        n = local.shape[1]
+        if not self.dof:
+            return torch.zeros(n, 0)
+        group, row = torch.nonzero(weights > 0, as_tuple=True)
+        if len(row) == 0:
+            return torch.zeros(n, self.dof)
+        _, jacobian = self.chain.point_jacobian(q.double(), self._frames[group.numpy()], local[group, row].double())
+        rate = -torch.einsum("pi,pij->pj", gradients[group, row].double(), jacobian)  # (P, dof)
+        q_gradient = torch.zeros(n, self.dof, dtype=torch.float64)
+        q_gradient.index_add_(0, row, weights[group, row].double().unsqueeze(1) * rate)
+        return ((1 - s).double().unsqueeze(1) * q_gradient).float()
+
+    # --- building and checkpoints ---------------------------------------------------------------------------------
+
+    @classmethod
+    def from_body(cls, body, queries: dict[str, LinkQuery] | None = None, config: CompositionConfig | None = None,
+                  metadata: dict | None = None) -> "LinkField":
+        """The body's groups with the given fields (by group frame name), or with their exact distances when
+        ``queries`` is None: the ground truth composed the same way, which tests the composition."""
+        groups = []
+        for group in body.rigid_groups():
+            query = queries[group.frame] if queries is not None else _exact_query(group.body)
+            groups.append(LinkGroup(group.frame, group.body.centre, group.body.radius, query))
+        return cls(body.chain, groups, body.base, body.centre, body.radius, body.name, config, metadata)
+
+    def save(self, directory: str | os.PathLike, extra: dict | None = None) -> Path:
+        """``directory``/model.safetensors (every group's weights, keys ``groups.K.``) and model.json (kinematics,
+        groups, composition, body); written under temporary names and renamed, metadata last."""
+        from safetensors.torch import save_file
+
+        from redsdf.atomic import atomic_path, write_text
+        from redsdf.model.checkpoint import FORMAT, FORMAT_VERSION, METADATA, WEIGHTS
+
+        if any(g.net is None for g in self.groups):
+            raise ValueError("only groups with learned networks can be saved")
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        groups = [{"frame": g.name, "centre": np.asarray(g.centre).tolist(), "radius": g.radius,
+                   "architecture": g.net.config.to_dict()} for g in self.groups]
+        carried = {k: v for k, v in self.metadata.items() if k not in ("architecture", "kinematics", "kind")}
+        metadata = {**carried, "format": FORMAT, "version": FORMAT_VERSION, "kind": KIND,
+                    "architecture": {"name": KIND, "composition": asdict(self.config), "groups": groups},
+                    "kinematics": self.chain.to_dict(),
+                    "base": self._base_matrix().tolist(),
+                    "centre": self.centre.tolist(), "radius": self.radius,
+                    "input": {"x": "metres, body base frame, shape (N, 3)", "joint_names": list(self.joint_names)},
+                    **(extra or {})}
+        state = {f"groups.{k}.{name}": value.detach().cpu().contiguous()
+                 for k, g in enumerate(self.groups) for name, value in g.net.state_dict().items()}
+        with atomic_path(directory / WEIGHTS) as tmp:
+            save_file(state, str(tmp), metadata={"format": FORMAT})
+        write_text(directory / METADATA, json.dumps(metadata, indent=1))
+        self.metadata = {k: v for k, v in metadata.items() if k not in ("format", "version")}
+        return directory
+
+    def _base_matrix(self) -> np.ndarray:
+        base = np.eye(4)
+        base[:3, :3], base[:3, 3] = self._base_rotation.numpy(), self._base_translation.numpy()
+        return base
+
+
+def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radius: float, body_name: str,
+                  config: CompositionConfig | None = None, metadata: dict | None = None) -> LinkField:
+    """A LinkField whose groups are static ReDSDF networks (``nets[k]`` in the frame of link ``names[k]``),
+    queried by the fused path; each network's x_c and length scale are its group's bounding sphere."""
+    from redsdf.model.fast import FastQuery
+
+    groups = []
+    for net, name in zip(nets, names):
+        fast = FastQuery(net.eval())
+        groups.append(LinkGroup(name, net.centre.detach().cpu().numpy().astype(float), float(net.length),
+                                query=fast, value=fast.value, net=net))
+    return LinkField(chain, groups, base, centre, radius, body_name, config, metadata)
+
+
+def load(directory: Path, metadata: dict) -> LinkField:
+    """The LinkField of a per-link checkpoint whose model.json is ``metadata``; CheckpointError if incomplete."""
+    from safetensors.torch import load_file
+
+    from redsdf.errors import CheckpointError
+    from redsdf.model.checkpoint import WEIGHTS
+    from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
+
+    try:
+        architecture = metadata["architecture"]
+        chain = Chain.from_dict(metadata["kinematics"])
+        configs = [ReDSDFConfig(**g["architecture"]) for g in architecture["groups"]]
+        names = [g["frame"] for g in architecture["groups"]]
+        composition = CompositionConfig(**architecture["composition"])
+        base, centre, radius = metadata["base"], metadata["centre"], float(metadata["radius"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"per-link checkpoint metadata is incomplete or invalid: {directory}: {exc}") from None
+    try:
+        state = load_file(str(directory / WEIGHTS))
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint weights are missing: {directory / WEIGHTS}") from None
+    except Exception as exc:  # safetensors raises its own error type for truncated files
+        raise CheckpointError(f"checkpoint weights are truncated or corrupted: {directory / WEIGHTS}: {exc}") from None
+    nets = []
+    for k, config in enumerate(configs):
+        net = ReDSDFNet(config, dof=0)
+        prefix = f"groups.{k}."
+        try:
+            net.load_state_dict({key[len(prefix):]: v for key, v in state.items() if key.startswith(prefix)})
+        except RuntimeError as exc:
+            raise CheckpointError(f"checkpoint weights do not match group {k} ({names[k]}): {directory}") from None
+        nets.append(net)
+    if not all(torch.isfinite(v).all() for v in state.values()):
+        raise CheckpointError(f"checkpoint weights contain NaN or infinite values: {directory}")
+    kept = {k: v for k, v in metadata.items() if k not in ("format", "version")}
+    return from_networks(chain, nets, names, base, centre, radius, metadata.get("body", {}).get("name", ""),
+                         composition, kept)
+
+
+def _exact_query(body) -> LinkQuery:
+    """A group's exact distance (float64 Open3D) as a LinkQuery."""
+    from redsdf.geometry.exact import ExactDistance
+
+    exact = ExactDistance(body)
+
+    def query(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d, g = exact(x.double().numpy())
+        return torch.from_numpy(d).float(), torch.from_numpy(g).float()
+
+    return query

@@ -1,0 +1,163 @@
+"""The per-link kind of model: composition, pruning and blend against the exact distance, the q-gradient against
+finite differences, the smooth minimum, checkpoints, and ``fit urdf --kind links`` end to end."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import redsdf
+from conftest import assert_close
+from redsdf.geometry.articulated import ArticulatedBody, sample_configurations
+from redsdf.geometry.urdf import BodySpec
+from redsdf.model.field import MirroredField
+from redsdf.model.links import CompositionConfig, LinkField, from_networks
+from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
+from test_cli import assert_one_line_error, run
+
+NO_BLEND = CompositionConfig(blend_radii=1e6)
+
+
+@pytest.fixture
+def two_link(two_link_urdf) -> ArticulatedBody:
+    return ArticulatedBody(BodySpec(str(two_link_urdf)))
+
+
+def _points_around(body, q, count=600, spread=0.15, seed=0) -> np.ndarray:
+    from redsdf.surface import sample_posed
+
+    rng = np.random.default_rng(seed)
+    points, _ = sample_posed(body, q, count, seed=seed)
+    return (points + rng.normal(0, spread, points.shape)).astype(np.float32).astype(np.float64)
+
+
+def test_groups_follow_the_joints_of_q(two_link):
+    from redsdf.geometry.articulated import load_articulated
+
+    assert [g.frame for g in two_link.rigid_groups()] == ["base", "upper", "fore"]
+    groups = {g.frame: g.links for g in load_articulated("tiago-self").rigid_groups()}
+    # The torso lift and the 7 left-arm joints move groups; the wheels, head and the hand's hull do not.
+    assert list(groups) == ["base_footprint", "torso_lift_link"] + [f"arm_left_{k}_link" for k in range(1, 8)]
+    assert "wheel_left_link" in groups["base_footprint"] and "head_2_link" in groups["torso_lift_link"]
+    assert "hand_left_palm_link" in groups["arm_left_7_link"]
+
+
+def test_composed_exact_distances_are_the_exact_distance(two_link):
+    field = LinkField.from_body(two_link, config=NO_BLEND)
+    for q in sample_configurations(two_link, 3, seed=1)[0]:
+        x = _points_around(two_link, q)
+        d, g = field.distance(x, q)
+        d_exact, g_exact = two_link.exact(x, q)
+        assert_close(d, d_exact, 2e-6, "distance: the minimum over groups, with pruning")
+        away = np.abs(d_exact) > 1e-3
+        assert_close(g[away], g_exact[away], 1e-3, "gradient turned back into the base frame")
+
+
+def test_per_point_configurations_match_one_at_a_time(two_link):
+    field = LinkField.from_body(two_link, config=NO_BLEND)
+    q = sample_configurations(two_link, 2, seed=4)[0]
+    first, second = _points_around(two_link, q[0], 50), _points_around(two_link, q[1], 50, seed=1)
+    rows = np.concatenate([np.tile(q[0], (len(first), 1)), np.tile(q[1], (len(second), 1))])
+    d, g = field.distance(np.concatenate([first, second]), rows)
+    d0, g0 = field.distance(first, q[0])
+    d1, g1 = field.distance(second, q[1])
+    assert_close(d, np.concatenate([d0, d1]), 1e-6, "distance")
+    assert_close(g, np.concatenate([g0, g1]), 1e-5, "gradient")
+
+
+def test_far_away_the_body_blends_into_the_centre_distance(two_link):
+    field = LinkField.from_body(two_link)
+    q = two_link.default_q
+    rng = np.random.default_rng(3)
+    direction = rng.normal(size=(200, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    near = _points_around(two_link, q, 200)
+    far = two_link.centre + direction * 30 * two_link.radius
+    d, g = field.distance(np.concatenate([near, far]), q)
+    n = len(near)
+    assert_close(d[:n], two_link.exact(near, q)[0], 1e-5, "the blend is off near the body")
+    assert_close(d[n:], np.linalg.norm(far - two_link.centre, axis=1), 1e-3, "distance at 30 radii")
+    assert_close(g[n:], direction, 1e-5, "gradient at 30 radii")
+    # Between, d is the eq. 2 mix of the two, and its gradient the derivative of that mix.
+    mid = two_link.centre + direction[:20] * 10 * two_link.radius
+    eps = 1e-3
+    d_mid, g_mid = field.distance(mid, q)
+    numeric = np.stack([(field.distance(mid + eps * e, q)[0] - field.distance(mid - eps * e, q)[0]) / (2 * eps)
+                        for e in np.eye(3)], axis=1)
+    assert_close(g_mid, numeric, 2e-3, "gradient through the blend")
+
+
+def test_q_gradient_matches_finite_differences(two_link):
+    field = LinkField.from_body(two_link, config=NO_BLEND)
+    q = np.array([0.4, -0.9])
+    x = _points_around(two_link, q, 300, spread=0.05, seed=2)
+    d, _, dq = field.distance_with_q_gradient(x, q)
+    eps = 1e-4
+    numeric = np.stack([(two_link.exact(x, q + eps * e)[0] - two_link.exact(x, q - eps * e)[0]) / (2 * eps)
+                        for e in np.eye(2)], axis=1)
+    error = np.abs(dq - numeric).max(axis=1)
+    # Points where the nearest feature or link changes within eps have a kink: all others agree.
+    assert np.quantile(error, 0.95) < 1e-3 and np.abs(numeric).max() > 0.1
+    with pytest.raises(redsdf.errors.InputError, match="one configuration"):
+        field.distance_with_q_gradient(x[:2], np.stack([q, q + 0.1]))
+
+
+def test_smooth_minimum_converges_to_the_minimum(two_link):
+    q = np.array([0.3, 1.2])
+    x = _points_around(two_link, q, 400)
+    hard, _ = LinkField.from_body(two_link, config=NO_BLEND).distance(x, q)
+    gaps = []
+    for k in (3e-2, 3e-3, 3e-4):
+        smooth, _ = LinkField.from_body(two_link, config=CompositionConfig(smooth=k, blend_radii=1e6)).distance(x, q)
+        assert np.all(smooth <= hard + 1e-6) and np.all(hard - smooth <= k * np.log(3) + 1e-6)
+        gaps.append(np.abs(hard - smooth).max())
+    assert gaps[0] > gaps[1] > gaps[2] and gaps[2] < 1e-3
+
+
+def _random_link_field(body, hidden=16) -> LinkField:
+    torch.manual_seed(0)
+    groups = body.rigid_groups()
+    nets = []
+    for group in groups:
+        net = ReDSDFNet(ReDSDFConfig(hidden=hidden, layers=3), dof=0)
+        net.set_frame(group.body.centre, group.body.radius)
+        nets.append(net)
+    return from_networks(body.chain, nets, [g.frame for g in groups], body.base, body.centre, body.radius,
+                         body.name, metadata={"body": body.describe()})
+
+
+def test_checkpoint_round_trip_and_mirror(two_link, tmp_path):
+    field = _random_link_field(two_link)
+    field.save(tmp_path / "model")
+    loaded = redsdf.load(tmp_path / "model")
+    assert isinstance(loaded, LinkField) and loaded.joint_names == ("shoulder", "elbow")
+    x, q = _points_around(two_link, [0.2, 0.5], 100), np.array([0.2, 0.5])
+    for a, b in zip(field.distance(x, q), loaded.distance(x, q)):
+        assert_close(a, b, 1e-6, "after the round trip")
+    mirrored_x = x * np.array([1, -1, 1])
+    d_mirror, g_mirror = MirroredField(loaded).distance(mirrored_x, q)
+    d, g = loaded.distance(x, q)
+    assert_close(d_mirror, d, 1e-6, "mirror distance")
+    assert_close(g_mirror, g * np.array([1, -1, 1]), 1e-6, "mirror gradient")
+    meta = json.loads((tmp_path / "model" / "model.json").read_text())
+    assert meta["kind"] == "links" and len(meta["architecture"]["groups"]) == 3
+    with pytest.raises(redsdf.errors.InputError, match="outside the limits of joint 'elbow'"):
+        loaded.distance(x, [0.0, 3.5])
+
+
+def test_fit_urdf_kind_links_end_to_end(two_link_urdf, tmp_path, capsys):
+    out = tmp_path / "links"
+    code, printed, _ = run(capsys, "fit", "urdf", two_link_urdf, "--kind", "links", "--budget", "tiny", "--out", out,
+                           "--quiet")
+    assert code == 0 and "per-link model" in printed
+    model = redsdf.load(out)
+    assert isinstance(model, LinkField) and model.safety_margin > 0
+    report = json.loads((out / "eval.json").read_text())
+    assert report["configurations"]["count"] == 2 and report["near"]["points"] > 0
+    assert sorted(p.name for p in (out / "groups").iterdir()) == ["base", "fore", "upper"]
+    assert (out / "pictures" / "slice_z.png").stat().st_size > 0
+    code, printed, _ = run(capsys, "eval", out, "--configs", "2", "--points", "600", "--json", tmp_path / "e.json")
+    assert code == 0 and "Over 2 configurations" in printed
+    code, _, err = run(capsys, "fit", "table", "--kind", "links", "--out", tmp_path / "t")
+    assert_one_line_error(code, err, "--kind links")
