@@ -203,3 +203,15 @@ def test_cuda_and_cuda_graph_agree_with_autograd(name):
         _assert_agree(*graph(x, q), reference, f"{name}, CUDA graph")
     reference_new = net(x_new, q.expand(len(x_new), -1), create_graph=False)
     _assert_agree(*graph(x_new, q), reference_new, f"{name}, CUDA graph, new x")  # it must read the new input
+
+
+def test_bench_command_times_every_method(tmp_path, capsys):
+    import json
+
+    from test_cli import run
+
+    code, printed, _ = run(capsys, "bench", "--repeats", "2", "--threads", "1", "--hidden", "16", "--layers", "3",
+                           "--mesh", "table", "--json", tmp_path / "bench.json")
+    assert code == 0 and "| fast |" in printed and "| exact mesh |" in printed
+    result = json.loads((tmp_path / "bench.json").read_text())
+    assert result["latency"]["1"]["fast"]["median_ms"] > 0 and result["throughput"]["1"]["fast, value"] > 0

@@ -159,5 +159,10 @@ def test_fit_urdf_kind_links_end_to_end(two_link_urdf, tmp_path, capsys):
     assert (out / "pictures" / "slice_z.png").stat().st_size > 0
     code, printed, _ = run(capsys, "eval", out, "--configs", "2", "--points", "600", "--json", tmp_path / "e.json")
     assert code == 0 and "Over 2 configurations" in printed
+    code, printed, _ = run(capsys, "bench", "--compare", out, "--repeats", "2", "--threads", "1", "--json",
+                           tmp_path / "bench.json")
+    assert code == 0 and "| exact distance | ExactField |" in printed and "LinkField" in printed
+    timings = json.loads((tmp_path / "bench.json").read_text())["timings"]
+    assert all(row["median_ms"] > 0 for row in timings.values()) and len(timings) == 2
     code, _, err = run(capsys, "fit", "table", "--kind", "links", "--out", tmp_path / "t")
     assert_one_line_error(code, err, "--kind links")

@@ -216,3 +216,56 @@ def format_benchmark(result: dict) -> str:
         lines.append(f"| {n} | " + " | ".join(f"{result['growth'][t][n][m]:.3f}" for t in threads
                                               for m in methods) + " |")
     return "\n".join(lines)
+
+
+def compare_models(models: list[str | os.PathLike], points: int = 132, repeats: int = 200, threads: int = 1,
+                   offsets: tuple[float, float] = (0.02, 0.20), seed: int = 0) -> dict:
+    """Time checkpoints of one body against its exact distance, on the same points and configuration.
+
+    Every model answers through the public ``distance(x, q)`` (validated, value + gradient), as a controller
+    calls it; the exact distance is ``ExactField`` of the body the first model was trained on (for an
+    articulated body the link-frame branch and bound of ``ArticulatedDistance``). The points lie ``offsets``
+    (metres) from the posed body's surface in random directions, like points of interest on an arm beside it;
+    q is the body's reference configuration. Returns a JSON-able dict that ``format_comparison`` prints.
+    """
+    from redsdf.fit import body_for
+    from redsdf.model.field import ExactField
+    from redsdf.surface import sample_dense
+
+    if not models:
+        raise ValueError("give at least one model to time")
+    fields = {str(m): load(m) for m in models}
+    body = body_for(next(iter(fields.values())))
+    q = body.default_q if body.dof else None
+    posed = body.posed(q) if body.dof else body
+    rng = np.random.default_rng(seed)
+    surface = sample_dense(posed, 2 * points, seed=seed)[0][:points]  # some samples fall inside other parts
+    direction = rng.normal(size=surface.shape)
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    x = torch.tensor(surface + direction * rng.uniform(*offsets, (len(surface), 1)), dtype=torch.float32)
+    q_t = None if q is None else torch.tensor(q, dtype=torch.float32)
+    methods = {name: (lambda f=field: f.distance(x, q_t)) for name, field in fields.items()}
+    methods["exact distance"] = lambda f=ExactField(body): f.distance(x, q_t)
+    original = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        timings = _time_all(methods, repeats)
+    finally:
+        torch.set_num_threads(original)
+    kinds = {name: type(field).__name__ for name, field in fields.items()}
+    return {"body": body.name, "points": len(x), "repeats": repeats, "threads": threads, "offsets_m": list(offsets),
+            "torch": torch.__version__, "load_average": os.getloadavg()[0], "timings": timings, "kinds": kinds}
+
+
+def format_comparison(result: dict) -> str:
+    """The result of ``compare_models`` as a markdown table, each method's median against the exact distance's."""
+    exact = result["timings"]["exact distance"]["median_ms"]
+    lines = [f"{result['body']}: value + gradient at {result['points']} points {result['offsets_m'][0]:g} to "
+             f"{result['offsets_m'][1]:g} m from the surface, {result['repeats']} calls each, {result['threads']} "
+             f"thread(s), torch {result['torch']}, load average {result['load_average']:.1f}", "",
+             "| method | kind | median ms | p99 ms | CPU ms | x exact |", "|---|---|---:|---:|---:|---:|"]
+    for name, row in result["timings"].items():
+        kind = result["kinds"].get(name, "ExactField")
+        lines.append(f"| {name} | {kind} | {row['median_ms']:.3f} | {row['p99_ms']:.3f} | {row['cpu_median_ms']:.3f} "
+                     f"| {row['median_ms'] / exact:.2f} |")
+    return "\n".join(lines) + "\n"

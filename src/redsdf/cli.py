@@ -145,27 +145,13 @@ def cmd_train(args) -> None:
               f"model in {args.out}")
 
 
-def _body_for(model, mesh: str | None):
-    from redsdf.geometry.bodies import load_body
-
-    recorded = model.metadata.get("body", {})
-    if mesh is None and recorded.get("kind") in ("urdf", "smpl"):
-        from redsdf.geometry.articulated import body_from_spec
-
-        return body_from_spec({**recorded["spec"], "kind": recorded["kind"]})
-    source = mesh or recorded.get("source")
-    if not source:
-        raise RedsdfError("the checkpoint does not record its mesh; pass --mesh MESH")
-    return load_body(source)
-
-
 def cmd_eval(args) -> None:
     import redsdf
     from redsdf.evaluate import EvalConfig, evaluate, evaluate_configurations, format_report, write_report
-    from redsdf.fit import check_body
+    from redsdf.fit import body_for, check_body
 
     model = redsdf.load(args.model)
-    body = _body_for(model, args.mesh)
+    body = body_for(model, args.mesh)
     check_body(model, body, force=args.force)
     config = EvalConfig(seed=args.seed)
     if args.points:
@@ -188,24 +174,28 @@ def _held_out(args, model, body):
     """Configurations training never saw: the test split of the training data, or fresh ones."""
     import numpy as np
 
-    from redsdf.geometry.articulated import sample_configurations
+    from redsdf.fit import held_out_configurations
 
     if args.test_split:
         from redsdf.dataset import Dataset
 
         record = model.metadata.get("training", {})
+        if "data_path" not in record:
+            raise RedsdfError("this model was not trained on configurations (a per-link model learns each link "
+                              "alone): evaluate it on fresh ones, --configs N")
         dataset = Dataset(record["data_path"])
         split = dataset.split(tuple(record["config"]["split"]), seed=record["config"]["seed"])
         return dataset.configs[np.unique(dataset.column("config")[split.test])]
-    return sample_configurations(body, args.configs, seed=[args.seed, 1_000_003])[0]
+    return held_out_configurations(body, args.configs, args.seed)
 
 
 def cmd_plot(args) -> None:
     import redsdf
+    from redsdf.fit import body_for
     from redsdf.pictures import write_pictures
 
     model = redsdf.load(args.model)
-    body = _body_for(model, args.mesh)
+    body = body_for(model, args.mesh)
     q = None
     if body.dof:
         q = body.check_q(args.q if args.q else body.default_q)[0]
@@ -295,8 +285,14 @@ def cmd_compare(args) -> None:
 
 def cmd_bench(args) -> None:
     from redsdf.atomic import write_text
-    from redsdf.bench import benchmark, format_benchmark
+    from redsdf.bench import benchmark, compare_models, format_benchmark, format_comparison
 
+    if args.compare:
+        result = compare_models(args.compare, points=args.points, repeats=args.repeats, threads=args.threads[0])
+        if args.json:
+            write_text(args.json, json.dumps(result, indent=1))
+        print(format_comparison(result), end="")
+        return
     result = benchmark(threads=tuple(args.threads), repeats=args.repeats, points=args.points, hidden=args.hidden,
                        layers=args.layers, model=args.model, mesh=args.mesh)
     if args.json:
@@ -403,6 +399,9 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--hidden", type=int, default=512, help="width of the random network")
     bn.add_argument("--layers", type=int, default=5, help="hidden layers of the random network")
     bn.add_argument("--mesh", choices=("table", "human"), help="also time the exact distance to this demo object")
+    bn.add_argument("--compare", nargs="+", metavar="MODEL", help="instead: time these checkpoints of one body "
+                    "(a single network, a per-link model...) against the body's exact distance, same points and q, "
+                    "at the first of --threads")
     bn.add_argument("--json", help="also write the numbers here")
     bn.set_defaults(run=cmd_bench)
 

@@ -166,6 +166,20 @@ def dataset_for(body: Body, path: Path, config: SurfaceDataConfig, source) -> Da
     return build_static(body, path, config, source=None if isinstance(source, Body) else str(source))
 
 
+def body_for(model, mesh: str | None = None):
+    """The body a checkpoint was trained on: an articulated one rebuilt from its recorded spec, a static one from
+    ``mesh`` or the mesh it records; CheckpointError when neither is known."""
+    recorded = model.metadata.get("body", {})
+    if mesh is None and recorded.get("kind") in ("urdf", "smpl"):
+        from redsdf.geometry.articulated import body_from_spec
+
+        return body_from_spec({**recorded["spec"], "kind": recorded["kind"]})
+    source = mesh or recorded.get("source")
+    if not source:
+        raise CheckpointError("the checkpoint does not record its mesh; pass --mesh MESH")
+    return load_body(source)
+
+
 def check_body(model: LearnedField, body: Body, force: bool = False) -> None:
     """Refuse to evaluate a checkpoint against a body it was not trained on (unless forced)."""
     trained = model.metadata.get("body", {})

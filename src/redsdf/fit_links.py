@@ -25,8 +25,10 @@ class LinkFitConfig:
 
     data: SurfaceDataConfig = field(default_factory=lambda: SurfaceDataConfig(surface_points=30_000))  # per group
     train: TrainConfig = field(default_factory=lambda: TrainConfig(
-        steps_per_epoch=100, batch_size=2048, model=ReDSDFConfig(hidden=128)))  # per group; the 128-wide network
-    # learned the table best in 5 minutes (docs/training.md), and a group gets a few minutes
+        steps_per_epoch=100, batch_size=2048, patience=10**6, model=ReDSDFConfig(hidden=128)))  # per group. The
+    # 128-wide network learned the table best in 5 minutes (docs/training.md), and a group gets a few minutes.
+    # No early stopping: the cosine schedule runs to its end in the time given (with patience 15 the validation
+    # noise at a high learning rate stopped TIAGo++'s base after 39 of 425 planned epochs, at 5.9 mm)
     composition: CompositionConfig = field(default_factory=CompositionConfig)
     eval: EvalConfig = field(default_factory=lambda: replace(EvalConfig(), chamfer_resolution=0))
     eval_configs: int = 200  # the same held-out configurations as ``fit_articulated`` (held_out_configurations)
