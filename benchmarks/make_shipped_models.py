@@ -30,6 +30,12 @@ from redsdf.model.redsdf import ReDSDFConfig
 from redsdf.train import TrainConfig, train
 
 
+def shipped_train_config(lr: float = 1e-3, init: str | None = None) -> TrainConfig:
+    """The shipped single networks' settings (module docstring); the epochs are planned to the minutes."""
+    return TrainConfig(steps_per_epoch=500, batch_size=4096, val_rows=50_000, patience=10**6, threads=1,
+                       model=ReDSDFConfig(hidden=256), lr=lr, init=init)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("stage", choices=("data", "train"))
@@ -50,8 +56,7 @@ def main() -> None:
         (args.out / "data" / "generation_seconds.txt").write_text(f"{time.time() - start:.1f}\n")
         return
     dataset = Dataset(args.out / "data")
-    config = TrainConfig(steps_per_epoch=500, batch_size=4096, val_rows=50_000, patience=10**6, threads=1,
-                         model=ReDSDFConfig(hidden=256), lr=args.lr, init=args.init)
+    config = shipped_train_config(lr=args.lr, init=args.init)
     model = train(dataset, args.out, timed(config, dataset, args.minutes, args.out))
     held_out, _ = sample_configurations(body, 200, seed=[0, 1_000_003])
     report = evaluate_configurations(model, body, held_out, EvalConfig(chamfer_resolution=0), progress=True)

@@ -131,3 +131,21 @@ def test_checkpoint_is_chosen_on_near_surface_validation_error(sphere_data, tmp_
     assert record["selected_on"] == "near_mae" and record["best_epoch"] == 1 + int(np.argmin(near))
     assert record["best_val_score"] == pytest.approx(min(near))
     assert all("total" in e["val"] and "near_mae" in e["val"] for e in log)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_training_on_cuda_writes_a_cpu_checkpoint(tmp_path, sphere_body):
+    from redsdf.dataset import SurfaceDataConfig, build_static
+
+    dataset = build_static(sphere_body, tmp_path / "data", SurfaceDataConfig(surface_points=2000))
+    model = train(dataset, tmp_path / "model", TrainConfig(epochs=2, steps_per_epoch=3, batch_size=256,
+                                                           val_rows=1000, device="cuda", progress=False))
+    assert next(model.net.parameters()).device.type == "cpu"
+    assert model.metadata["training"]["best_epoch"] >= 1
+
+
+def test_an_unavailable_device_is_refused():
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    with pytest.raises(ValueError, match="device 'cuda' is not available"):
+        TrainConfig(device="cuda")

@@ -31,6 +31,7 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
                    "checkpoint: near-surface distance error (default) or the loss")
     g.add_argument("--no-point-weights", action="store_true", help="weigh every row 1 instead of M / M_s")
     g.add_argument("--threads", type=int, help="torch threads")
+    g.add_argument("--device", help="train on this torch device (cuda, cuda:1; default cpu)")
     g.add_argument("--seed", type=int)
     g.add_argument("--max-minutes", type=float, help="stop training after this wall-clock time")
     g.add_argument("--init", metavar="MODEL", help="start from this model's weights (fine-tuning)")
@@ -41,7 +42,8 @@ def _train_config(args, base):
     """``base`` (a TrainConfig) with the training options the user gave."""
     fields = {"epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch, "batch_size": args.batch_size,
               "lr": args.lr, "patience": args.patience, "threads": args.threads, "seed": args.seed,
-              "max_minutes": args.max_minutes, "init": args.init, "select_on": args.select_on}
+              "max_minutes": args.max_minutes, "init": args.init, "select_on": args.select_on,
+              "device": args.device}
     config = replace(base, **{k: v for k, v in fields.items() if v is not None}, progress=not args.quiet)
     model = {k: v for k, v in {"hidden": args.hidden, "layers": args.layers}.items() if v is not None}
     loss = {"normal_weight": args.normal_weight, "gamma": args.gamma, "normal_loss": args.normal_loss,

@@ -73,7 +73,7 @@ def plan_epochs(dataset: Dataset, config: TrainConfig, minutes: float) -> int:
 
     if config.threads:
         torch.set_num_threads(config.threads)  # time the steps with the threads the training will use
-    net = new_model(dataset, config.model).net.train()
+    net = new_model(dataset, config.model).net.to(config.device).train()
     loss_fn, loss_config = METHODS[config.method].loss_fn, bind_loss(config.loss, net)
     optimiser = torch.optim.Adam(net.parameters(), lr=config.lr)
     rng = np.random.default_rng(0)
@@ -81,12 +81,14 @@ def plan_epochs(dataset: Dataset, config: TrainConfig, minutes: float) -> int:
     for _ in range(8):  # whole steps, reading their rows from disk as training does
         start = time.perf_counter()
         rows = np.sort(rng.choice(len(dataset), size=min(config.batch_size, len(dataset)), replace=False))
-        batch = batch_tensors(dataset.take(rows), dataset.configs)
+        batch = batch_tensors(dataset.take(rows), dataset.configs, config.device)
         out = net(batch["x"], batch["q"], gradient_rows=round(loss_config.gradient_share * len(rows)))
         loss = loss_fn(out, batch["distance"], batch["normal"], batch["weight"], loss_config)["total"]
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
+        if config.device != "cpu":
+            torch.cuda.synchronize()  # the GPU runs behind the Python that queues its work
         times.append(time.perf_counter() - start)
     step = float(np.median(times[2:]))  # the first steps pay for allocation
     # Validation: one forward + first-order gradient per row, about a third of a training step per row.

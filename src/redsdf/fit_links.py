@@ -76,8 +76,6 @@ def fit_links(body, out: str | os.PathLike, config: LinkFitConfig | None = None)
     """
     from tqdm.auto import tqdm
 
-    from redsdf.pictures import write_pictures
-
     config = config or link_budget("default")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -94,9 +92,29 @@ def fit_links(body, out: str | os.PathLike, config: LinkFitConfig | None = None)
         dataset = dataset_for(group.body, folder / "data", config.data, group.body)
         train_config = config.train if minutes is None else timed(config.train, dataset, minutes, folder)
         nets.append(train(dataset, folder, replace(train_config, progress=False)).net)
+    return compose_and_evaluate(body, out, config, nets, shares)
+
+
+def group_networks(body, out: str | os.PathLike) -> list:
+    """The trained network of each rigid group of ``body`` in ``out``/groups/FRAME (``fit_links``' layout, or
+    networks trained elsewhere and copied there), in ``rigid_groups`` order."""
+    from redsdf.model import checkpoint
+
+    return [checkpoint.load(Path(out) / "groups" / g.frame, body=g.body.name).net for g in body.rigid_groups()]
+
+
+def compose_and_evaluate(body, out: str | os.PathLike, config: LinkFitConfig, nets: list,
+                         minutes: list[float | None] | None = None) -> dict:
+    """Compose the groups' networks into a LinkField, save it in ``out``, evaluate it on the held-out
+    configurations (eval.json, eval.md, the safety margin in model.json) and draw its pictures."""
+    from redsdf.pictures import write_pictures
+
+    out = Path(out)
+    groups = body.rigid_groups()
+    minutes = minutes or [None] * len(groups)
     metadata = {"body": body.describe(), "joint_units": body.joint_units,
                 "training": {"groups": [{"frame": g.frame, "links": list(g.links), "minutes": m}
-                                        for g, m in zip(groups, shares)], "config": asdict(config.train)}}
+                                        for g, m in zip(groups, minutes)], "config": asdict(config.train)}}
     model = from_networks(body.chain, nets, [g.frame for g in groups], body.base, body.centre, body.radius,
                           body.name, config.composition, metadata)
     model.save(out)

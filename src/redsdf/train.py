@@ -63,6 +63,8 @@ class TrainConfig:
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)  # by configuration, or by surface point (III-A)
     seed: int = 0
     threads: int | None = None  # torch threads; None leaves torch's default
+    device: str = "cpu"  # "cuda" trains on the GPU (rows are read on the CPU and sent per step); the checkpoint
+    # is written and loaded on the CPU either way
     max_minutes: float | None = None  # stop after this wall-clock time (checked after every step)
     progress: bool = True
     init: str | None = None  # start from this checkpoint's weights (fine-tuning); same architecture and body
@@ -84,6 +86,9 @@ class TrainConfig:
             raise ValueError(f"split fractions must be positive and sum to 1, got {self.split}")
         if self.select_on not in ("near_mae", "total"):
             raise ValueError(f"select_on must be 'near_mae' or 'total', got '{self.select_on}'")
+        if self.device != "cpu" and not (self.device.startswith("cuda") and torch.cuda.is_available()):
+            raise ValueError(f"device '{self.device}' is not available here (torch {torch.__version__}, CUDA "
+                             f"{'available' if torch.cuda.is_available() else 'not available'}); use cpu")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -97,13 +102,15 @@ class TrainConfig:
         return cls(method=method, **values)
 
 
-def batch_tensors(rows: np.ndarray, configs: np.ndarray) -> dict[str, torch.Tensor]:
-    """Dataset rows (ROW array) as float32 tensors x (N, 3), q (N, dof), distance (N,), normal (N, 3), weight (N,)."""
-    return {"x": torch.from_numpy(np.ascontiguousarray(rows["x"])),
-            "q": torch.from_numpy(configs[rows["config"]].astype(np.float32)),
-            "distance": torch.from_numpy(np.ascontiguousarray(rows["distance"])),
-            "normal": torch.from_numpy(np.ascontiguousarray(rows["normal"])),
-            "weight": torch.from_numpy(np.ascontiguousarray(rows["weight"]))}
+def batch_tensors(rows: np.ndarray, configs: np.ndarray, device: str = "cpu") -> dict[str, torch.Tensor]:
+    """Dataset rows (ROW array) as float32 tensors x (N, 3), q (N, dof), distance (N,), normal (N, 3), weight (N,)
+    on ``device``."""
+    tensors = {"x": torch.from_numpy(np.ascontiguousarray(rows["x"])),
+               "q": torch.from_numpy(configs[rows["config"]].astype(np.float32)),
+               "distance": torch.from_numpy(np.ascontiguousarray(rows["distance"])),
+               "normal": torch.from_numpy(np.ascontiguousarray(rows["normal"])),
+               "weight": torch.from_numpy(np.ascontiguousarray(rows["weight"]))}
+    return {k: v.to(device, non_blocking=True) for k, v in tensors.items()}
 
 
 def _evaluate_loss(net, batch: dict, method: Method, config, near_band: float = 0.03,
@@ -147,11 +154,11 @@ class _Resume:
     def save(self, net, optimiser, scheduler, state: dict) -> None:
         from safetensors.torch import save_file
 
-        tensors = {f"net.{k}": v.detach().contiguous() for k, v in net.state_dict().items()}
+        tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
         opt = optimiser.state_dict()
         for index, values in opt["state"].items():
             for name, value in values.items():
-                tensors[f"opt.{index}.{name}"] = torch.as_tensor(value).contiguous()
+                tensors[f"opt.{index}.{name}"] = torch.as_tensor(value).cpu().contiguous()
         with atomic_path(self.path, directory=True) as tmp:
             save_file(tensors, str(tmp / "state.safetensors"))
             state = {**state, "param_groups": opt["param_groups"], "scheduler": scheduler.state_dict()}
@@ -219,12 +226,12 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
         raise RedsdfError(f"dataset {dataset.path} is too small to split: {len(dataset)} rows")
     rng = np.random.default_rng(config.seed)
     val_rows = np.sort(rng.choice(split.val, size=min(config.val_rows, len(split.val)), replace=False))
-    val_batch = batch_tensors(dataset.take(val_rows), dataset.configs)
+    val_batch = batch_tensors(dataset.take(val_rows), dataset.configs, config.device)
 
     model = new_model(dataset, config.model)
     if config.init:
         _initialise(model, config.init)
-    net = model.net.train()
+    net = model.net.to(config.device).train()
     if world > 1:
         # The double backward of the normal terms leaves some gradients transposed; DDP copies them, correctly.
         warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
@@ -236,7 +243,7 @@ def train(dataset: Dataset | str | os.PathLike, out: str | os.PathLike, config: 
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=config.epochs * steps,
                                                            eta_min=config.lr * config.final_lr_factor)
     fingerprint = {"data": dataset.hash, "config": config.to_dict()}
-    for key in ("progress", "max_minutes", "threads"):  # settings that do not change the result
+    for key in ("progress", "max_minutes", "threads", "device"):  # settings that do not change what is computed
         fingerprint["config"].pop(key)
     fingerprint = json.loads(json.dumps(fingerprint))  # as state.json holds it: tuples become lists
     resume = _Resume(out)
@@ -320,7 +327,7 @@ def _train_epoch(net, dataset: Dataset, train_rows: np.ndarray, config: TrainCon
         rank, world = part
         mine_with = shuffled[:with_gradient][rank::world]
         mine = np.concatenate([mine_with, shuffled[with_gradient:][rank::world]])
-        batch = batch_tensors(dataset.take(picked[mine]), dataset.configs)
+        batch = batch_tensors(dataset.take(picked[mine]), dataset.configs, config.device)
         out = net(batch["x"], batch["q"], gradient_rows=len(mine_with))
         terms = METHODS[config.method].loss_fn(out, batch["distance"], batch["normal"], batch["weight"], loss_config)
         optimiser.zero_grad(set_to_none=True)
