@@ -120,17 +120,34 @@ def clean_part(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return mesh
 
 
-def closed_pieces(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+def closed_pieces(mesh: trimesh.Trimesh, hull_open: bool = False) -> list[trimesh.Trimesh]:
     """The mesh's connected pieces, each cleaned (``clean_part``), largest first.
 
     One file or URDF visual often holds several closed pieces (a shell with a ball inside it): taken as one
     part, the ray-parity sign of the exact distance is wrong between them and the inner surfaces are sampled as
     if they bounded the body. As separate parts, the body is their union and an inner surface lies inside
     another part, where sampling drops it.
+
+    With ``hull_open``, a piece that stays open after repair becomes its convex hull, and a flat one is dropped:
+    for robot links, which are solids. TIAGo++'s base covers and two arm links are open skins; read as they are,
+    the exact distance is that of a sheet of no thickness, positive on both sides (98 % of the points 3 mm
+    inside a cover plate came out outside), a crease that no smooth field learns (a 128-wide network of the
+    base stayed 3.5 mm off at the median in 12 minutes, its surface 1 cm out).
     """
     pieces = mesh.split(only_watertight=False) if len(mesh.faces) else []
     pieces = [clean_part(p) for p in pieces if len(p.faces) > 0]
+    if hull_open:
+        pieces = [p if p.is_watertight else _solid_hull(p) for p in pieces]
     return sorted((p for p in pieces if len(p.faces) > 0), key=lambda p: -len(p.faces))
+
+
+def _solid_hull(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The convex hull of an open piece, or an empty mesh where the piece is flat (no volume to bound)."""
+    try:
+        hull = trimesh.convex.convex_hull(mesh.vertices)
+    except Exception:  # qhull raises for coplanar or too few points
+        return trimesh.Trimesh()
+    return hull if hull.is_watertight and hull.volume > 1e-12 else trimesh.Trimesh()
 
 
 def load_mesh(path: str | os.PathLike, name: str | None = None) -> Body:

@@ -144,8 +144,8 @@ def _joint(j) -> Joint:
 
 
 def _visual_pieces(visual, link: str, urdf: Path) -> list[trimesh.Trimesh]:
-    """One visual in its link's frame as its closed pieces, cleaned (``closed_pieces``); none for geometry
-    without faces."""
+    """One visual in its link's frame as its closed pieces, cleaned, open ones as their convex hulls
+    (``closed_pieces``); none for geometry without faces."""
     geometry = visual.geometry
     if geometry.mesh is not None:
         file = Path(resolve_package_uri(geometry.mesh.filename, urdf.parent))
@@ -164,7 +164,7 @@ def _visual_pieces(visual, link: str, urdf: Path) -> list[trimesh.Trimesh]:
         return []
     if visual.origin is not None:
         mesh.apply_transform(np.asarray(visual.origin, dtype=np.float64))
-    return closed_pieces(clean_part(mesh))
+    return closed_pieces(clean_part(mesh), hull_open=True)
 
 
 def match_names(patterns: tuple[str, ...], names: list[str], what: str) -> list[str]:
