@@ -134,7 +134,8 @@ def test_sampling_stays_within_limits_rejects_collisions_and_is_seeded(two_link_
 def test_mirrored_self_collision_model_matches_the_right_arm(tiago):
     """The paper's mirroring (III-B): distance to body + right arm at q equals distance to body + left arm at
     the same joint values, queried at the point mirrored through y = 0, up to the URDF's asymmetry: about 3 mm
-    on the arm links, and up to about 3 cm next to the torso lift and first arm link, whose meshes are not
+    on the arm links (7 mm at worst, by the second link, since the open pieces of links 4 and 5 are closed by
+    their convex hulls), and up to about 3 cm next to the torso lift and first arm link, whose meshes are not
     symmetric."""
     left = load_articulated("tiago-self")
     right = load_articulated("tiago", exclude=("arm_left_1_link",),
@@ -149,7 +150,7 @@ def test_mirrored_self_collision_model_matches_the_right_arm(tiago):
     assert np.median(error[near]) < 1e-4
     on_arm = near & np.isin(nearest, [k for k, n in enumerate(right.link_names)
                                       if n.startswith(("arm_right_", "wrist_right", "hand_right")) and n != "arm_right_1_link"])
-    assert on_arm.sum() > 100 and error[on_arm].max() < 3.5e-3
+    assert on_arm.sum() > 100 and error[on_arm].max() < 8e-3 and np.quantile(error[on_arm], 0.9) < 3.5e-3
     assert error[near].max() < 0.035
 
 

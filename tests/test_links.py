@@ -166,3 +166,31 @@ def test_fit_urdf_kind_links_end_to_end(two_link_urdf, tmp_path, capsys):
     assert all(row["median_ms"] > 0 for row in timings.values()) and len(timings) == 2
     code, _, err = run(capsys, "fit", "table", "--kind", "links", "--out", tmp_path / "t")
     assert_one_line_error(code, err, "--kind links")
+
+
+def test_voxel_grid_interpolates_the_exact_distance_and_bounds_it_outside(sphere_body):
+    from redsdf.model.voxels import VoxelGrid
+
+    grid = VoxelGrid(sphere_body, spacing=0.01, padding=0.1)
+    rng = np.random.default_rng(0)
+    inside = torch.tensor(rng.uniform(-0.38, 0.38, (2000, 3)), dtype=torch.float32)
+    d, g = grid(inside)
+    true = inside.norm(dim=1) - 0.3
+    assert (d - true).abs().max() < 1e-3  # trilinear on a 1 cm grid of a 30 cm sphere (mesh error included)
+    assert (g - inside / inside.norm(dim=1, keepdim=True)).norm(dim=1).median() < 0.01
+    outside = torch.tensor(rng.uniform(0.5, 2.0, (500, 3)), dtype=torch.float32)
+    d_out, _ = grid(outside)
+    true_out = outside.norm(dim=1) - 0.3
+    assert torch.all(d_out >= true_out - 1e-3)  # beyond the padding: an upper bound ...
+    assert torch.all(d_out <= true_out * 1.6)  # ... of the right size
+
+
+def test_voxel_link_field_composes_grids_through_the_kinematics(two_link):
+    from redsdf.model.voxels import voxel_link_field
+
+    field = voxel_link_field(two_link, spacing=0.01, padding=0.05, config=NO_BLEND)
+    q = np.array([0.7, -1.1])
+    x = _points_around(two_link, q, 400, spread=0.03)
+    d, _ = field.distance(x, q)
+    error = np.abs(d - two_link.exact(x, q)[0])
+    assert np.median(error) < 1e-3 and error.max() < 6e-3  # box edges and corners are the worst for trilinear
