@@ -194,3 +194,32 @@ def test_voxel_link_field_composes_grids_through_the_kinematics(two_link):
     d, _ = field.distance(x, q)
     error = np.abs(d - two_link.exact(x, q)[0])
     assert np.median(error) < 1e-3 and error.max() < 6e-3  # box edges and corners are the worst for trilinear
+
+
+def test_beyond_its_reach_a_group_answers_by_its_hull_vertices(two_link):
+    from redsdf.fit_links import hull_vertices
+
+    groups = two_link.rigid_groups()
+    plain = _random_link_field(two_link)
+    anchors = [hull_vertices(g.body) for g in groups]
+    reaches = [2.0 * g.body.radius for g in groups]
+    nets = [g.net for g in plain.groups]
+    field = from_networks(two_link.chain, nets, [g.frame for g in groups], two_link.base, two_link.centre,
+                          two_link.radius, two_link.name, NO_BLEND, anchors=anchors, reaches=reaches)
+    q = np.zeros(2)
+    rng = np.random.default_rng(5)
+    direction = rng.normal(size=(100, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    far = two_link.centre + direction * 6 * two_link.radius  # beyond every group's reach
+    d, _ = field.distance(far, q)
+    posed = [a @ p[:3, :3].T + p[:3, 3] for a, p in zip(anchors, two_link.link_poses(q)[0])]
+    nearest = np.min([np.linalg.norm(far[:, None] - a[None], axis=2).min(axis=1) for a in posed], axis=0)
+    assert_close(d, nearest, 1e-5, "the nearest hull vertex far away")
+    assert np.all(d >= two_link.exact(far, q)[0] - 1e-6)  # an upper bound of the distance
+    # Through the handover band (80 to 100 % of the base's reach) the gradient is the derivative of the mix.
+    band = groups[0].body.centre + direction[:20] * 0.9 * reaches[0]
+    eps = 1e-3
+    _, g = field.distance(band, q)
+    numeric = np.stack([(field.distance(band + eps * e, q)[0] - field.distance(band - eps * e, q)[0]) / (2 * eps)
+                        for e in np.eye(3)], axis=1)
+    assert np.median(np.abs(g - numeric)) < 2e-3

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from redsdf.model.checkpoint import load
+from redsdf.model.field import Field
 from redsdf.model.fast import FastField, FastQuery
 from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
 
@@ -218,9 +219,12 @@ def format_benchmark(result: dict) -> str:
     return "\n".join(lines)
 
 
-def compare_models(models: list[str | os.PathLike], points: int = 132, repeats: int = 200, threads: int = 1,
+def compare_models(models, points: int = 132, repeats: int = 200, threads: int = 1,
                    offsets: tuple[float, float] = (0.02, 0.20), seed: int = 0) -> dict:
     """Time checkpoints of one body against its exact distance, on the same points and configuration.
+
+    ``models`` is a list of checkpoint folders (or shipped names), or a dict of names to folders or Field objects
+    (a voxel cache, say); the first one's body is the one timed.
 
     Every model answers through the public ``distance(x, q)`` (validated, value + gradient), as a controller
     calls it; the exact distance is ``ExactField`` of the body the first model was trained on (for an
@@ -234,7 +238,8 @@ def compare_models(models: list[str | os.PathLike], points: int = 132, repeats: 
 
     if not models:
         raise ValueError("give at least one model to time")
-    fields = {str(m): load(m) for m in models}
+    named = models if isinstance(models, dict) else {str(m): m for m in models}
+    fields = {name: m if isinstance(m, Field) else load(m) for name, m in named.items()}
     body = body_for(next(iter(fields.values())))
     q = body.default_q if body.dof else None
     posed = body.posed(q) if body.dof else body

@@ -95,6 +95,13 @@ def fit_links(body, out: str | os.PathLike, config: LinkFitConfig | None = None)
     return compose_and_evaluate(body, out, config, nets, shares)
 
 
+def hull_vertices(body) -> np.ndarray:
+    """(K, 3) vertices of the convex hull of all of ``body``'s parts, metres: a group's answer beyond its data."""
+    import trimesh
+
+    return np.asarray(trimesh.convex.convex_hull(body.vertices).vertices, dtype=np.float32)
+
+
 def group_networks(body, out: str | os.PathLike) -> list:
     """The trained network of each rigid group of ``body`` in ``out``/groups/FRAME (``fit_links``' layout, or
     networks trained elsewhere and copied there), in ``rigid_groups`` order."""
@@ -116,7 +123,8 @@ def compose_and_evaluate(body, out: str | os.PathLike, config: LinkFitConfig, ne
                 "training": {"groups": [{"frame": g.frame, "links": list(g.links), "minutes": m}
                                         for g, m in zip(groups, minutes)], "config": asdict(config.train)}}
     model = from_networks(body.chain, nets, [g.frame for g in groups], body.base, body.centre, body.radius,
-                          body.name, config.composition, metadata)
+                          body.name, config.composition, metadata, anchors=[hull_vertices(g.body) for g in groups],
+                          reaches=[config.data.far_outer * g.body.radius for g in groups])
     model.save(out)
     report = evaluate_configurations(model, body, held_out_configurations(body, config.eval_configs),
                                      config.eval, progress=config.train.progress)

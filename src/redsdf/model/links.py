@@ -8,7 +8,11 @@ centre far away as eq. 1-2 do, so that any scale still holds:
 
     d(x, q) = (1 - s) min_g d_g(T_g(q)^-1 x) + s ||x - x_c||,    s = sigmoid(alpha (||x - x_c|| / R - rho))
 
-with R the body's bounding radius and (alpha, rho) fixed (``CompositionConfig``). A group whose bounding sphere
+with R the body's bounding radius and (alpha, rho) fixed (``CompositionConfig``). A group's network is trusted
+where its data reached (``LinkGroup.reach``, the far rows' outer edge: 5 of its radii); beyond, the distance to
+the nearest vertex of its convex hull takes over (an upper bound whose relative error falls as size^2 / distance^2),
+handed over linearly in the last fifth of the reach. The groups' own networks blend into their own centres'
+distances there, which is off by up to a group's radius: on TIAGo++ 5.9 % at 3 to 5 body radii. A group whose bounding sphere
 lies farther from x than the nearest group's far side cannot hold the minimum and is not asked; beyond the
 blend (s = 1 to float32) no group is. The gradient in x is each group's gradient turned back into the base
 frame; the gradient in q is -(grad_x d_g) . J_g(x), with J_g(x) the velocity of x as a point fixed to the
@@ -64,6 +68,8 @@ class LinkGroup:
     query: LinkQuery
     value: Callable[[torch.Tensor], torch.Tensor] | None = None  # x (M, 3) -> d (M,), when cheaper than query
     net: torch.nn.Module | None = None  # the learned field, for checkpoints
+    reach: float = float("inf")  # metres from ``centre`` within which ``query`` is trusted
+    anchors: torch.Tensor | None = None  # (K, 3) convex-hull vertices in the group frame: the answer beyond reach
 
 
 class LinkField(Field):
@@ -153,10 +159,10 @@ class LinkField(Field):
                 rows = torch.nonzero(asked[k]).squeeze(1)
                 if len(rows) == 0:
                     continue
+                d, g = self._ask(group, local[k, rows], gradient)
+                distances[k, rows] = d
                 if not gradient:
-                    distances[k, rows] = group.value(local[k, rows]) if group.value else group.query(local[k, rows])[0]
                     continue
-                distances[k, rows], g = group.query(local[k, rows])
                 if one_q:  # back to the root frame: grad_root = R grad_local
                     gradients[k, rows] = g @ rotation[0, k].T
                 else:
@@ -170,6 +176,36 @@ class LinkField(Field):
         ds = (s * (1 - s) * self.config.blend_sharpness / self.radius).unsqueeze(1) * direction
         total = (1 - s).unsqueeze(1) * link_gradient + s.unsqueeze(1) * direction + (reach - links).unsqueeze(1) * ds
         return distance, total @ self._base_rotation.T, (local, gradients, weights, s)
+
+    @staticmethod
+    def _ask(group: LinkGroup, x: torch.Tensor, gradient: bool):
+        """A group's distance (M,) and gradient (M, 3) or None at x (M, 3) in its frame: its network within its
+        reach, the nearest hull vertex beyond, mixed linearly (with the mix's own gradient) in between."""
+        offset = x - torch.as_tensor(group.centre, dtype=x.dtype)
+        gap = offset.norm(dim=1)
+        far = torch.zeros_like(gap) if group.anchors is None else ((gap / group.reach - 0.8) / 0.2).clamp(0, 1)
+        d = torch.zeros_like(gap)
+        g = torch.zeros_like(x) if gradient else None
+        near = torch.nonzero(far < 1).squeeze(1)
+        if len(near):
+            if gradient:
+                d[near], g[near] = group.query(x[near])
+            else:
+                d[near] = group.value(x[near]) if group.value is not None else group.query(x[near])[0]
+        beyond = torch.nonzero(far > 0).squeeze(1)
+        if len(beyond):
+            to_anchor = x[beyond, None] - group.anchors[None]  # (B, K, 3)
+            lengths = to_anchor.norm(dim=2)
+            d_anchor, nearest = lengths.min(dim=1)
+            t = far[beyond]
+            if gradient:
+                g_anchor = to_anchor[torch.arange(len(beyond)), nearest] / d_anchor.clamp_min(1e-12).unsqueeze(1)
+                dt = (offset[beyond] / gap[beyond].clamp_min(1e-12).unsqueeze(1)) / (0.2 * group.reach)
+                dt = dt * ((t > 0) & (t < 1)).unsqueeze(1)
+                g[beyond] = (1 - t).unsqueeze(1) * g[beyond] + t.unsqueeze(1) * g_anchor \
+                    + (d_anchor - d[beyond]).unsqueeze(1) * dt
+            d[beyond] = (1 - t) * d[beyond] + t * d_anchor
+        return d, g
 
     @property
     def _centre_root(self) -> torch.Tensor:
@@ -246,7 +282,8 @@ class LinkField(Field):
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         groups = [{"frame": g.name, "centre": np.asarray(g.centre).tolist(), "radius": g.radius,
-                   "architecture": g.net.config.to_dict()} for g in self.groups]
+                   "reach": None if np.isinf(g.reach) else g.reach, "architecture": g.net.config.to_dict()}
+                  for g in self.groups]
         carried = {k: v for k, v in self.metadata.items() if k not in ("architecture", "kinematics", "kind")}
         metadata = {**carried, "format": FORMAT, "version": FORMAT_VERSION, "kind": KIND,
                     "architecture": {"name": KIND, "composition": asdict(self.config), "groups": groups},
@@ -257,6 +294,7 @@ class LinkField(Field):
                     **(extra or {})}
         state = {f"groups.{k}.{name}": value.detach().cpu().contiguous()
                  for k, g in enumerate(self.groups) for name, value in g.net.state_dict().items()}
+        state.update({f"anchors.{k}": g.anchors.contiguous() for k, g in enumerate(self.groups) if g.anchors is not None})
         with atomic_path(directory / WEIGHTS) as tmp:
             save_file(state, str(tmp), metadata={"format": FORMAT})
         write_text(directory / METADATA, json.dumps(metadata, indent=1))
@@ -270,16 +308,20 @@ class LinkField(Field):
 
 
 def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radius: float, body_name: str,
-                  config: CompositionConfig | None = None, metadata: dict | None = None) -> LinkField:
+                  config: CompositionConfig | None = None, metadata: dict | None = None,
+                  anchors: list | None = None, reaches: list[float] | None = None) -> LinkField:
     """A LinkField whose groups are static ReDSDF networks (``nets[k]`` in the frame of link ``names[k]``),
-    queried by the fused path; each network's x_c and length scale are its group's bounding sphere."""
+    queried by the fused path; each network's x_c and length scale are its group's bounding sphere. With
+    ``anchors`` ((K, 3) hull vertices per group) and ``reaches`` (metres), the hull answers beyond each reach."""
     from redsdf.model.fast import FastQuery
 
     groups = []
-    for net, name in zip(nets, names):
+    for k, (net, name) in enumerate(zip(nets, names)):
         fast = FastQuery(net.eval())
+        far = {} if anchors is None else {"anchors": torch.as_tensor(anchors[k], dtype=torch.float32),
+                                          "reach": float(reaches[k])}
         groups.append(LinkGroup(name, net.centre.detach().cpu().numpy().astype(float), float(net.length),
-                                query=fast, value=fast.value, net=net))
+                                query=fast, value=fast.value, net=net, **far))
     return LinkField(chain, groups, base, centre, radius, body_name, config, metadata)
 
 
@@ -296,6 +338,7 @@ def load(directory: Path, metadata: dict) -> LinkField:
         chain = Chain.from_dict(metadata["kinematics"])
         configs = [ReDSDFConfig(**g["architecture"]) for g in architecture["groups"]]
         names = [g["frame"] for g in architecture["groups"]]
+        reaches = [g.get("reach") for g in architecture["groups"]]
         composition = CompositionConfig(**architecture["composition"])
         base, centre, radius = metadata["base"], metadata["centre"], float(metadata["radius"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -318,8 +361,11 @@ def load(directory: Path, metadata: dict) -> LinkField:
     if not all(torch.isfinite(v).all() for v in state.values()):
         raise CheckpointError(f"checkpoint weights contain NaN or infinite values: {directory}")
     kept = {k: v for k, v in metadata.items() if k not in ("format", "version")}
+    anchors = [state.get(f"anchors.{k}") for k in range(len(nets))]
+    far = {} if any(a is None or r is None for a, r in zip(anchors, reaches)) else {"anchors": anchors,
+                                                                                     "reaches": reaches}
     return from_networks(chain, nets, names, base, centre, radius, metadata.get("body", {}).get("name", ""),
-                         composition, kept)
+                         composition, kept, **far)
 
 
 def _exact_query(body) -> LinkQuery:
