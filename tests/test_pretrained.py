@@ -25,7 +25,7 @@ def test_shipped_model_matches_its_report(name):
     assert report["near"]["sign_accuracy"] > recorded["near"]["sign_accuracy"] - 0.05
 
 
-@pytest.mark.parametrize("name", ["tiago-self", "human-urdf"])
+@pytest.mark.parametrize("name", ["tiago-self", "tiago-self-links", "human-urdf", "human-urdf-links"])
 def test_shipped_articulated_model_matches_its_report(name):
     from redsdf.evaluate import evaluate_configurations
     from redsdf.geometry.articulated import body_from_spec, sample_configurations
