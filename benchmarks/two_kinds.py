@@ -23,6 +23,8 @@ from redsdf.bench import compare_models
 from redsdf.compare import TABLE_COLUMNS, figure_grid
 
 KINDS = ("single network", "per-link")
+GRID = (("zero_level.png", "0-level mesh"), ("slice_x.png", "x plane"), ("slice_y.png", "y plane"),
+        ("slice_z.png", "z plane"))
 
 
 def voxel_report(runs: tuple[Path, Path], spacing: float, out: Path):
@@ -69,24 +71,31 @@ def rows_for(body: str, runs: tuple[Path, Path], repeats: int, voxels: float | N
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pair", nargs=3, action="append", metavar=("BODY", "SINGLE", "LINKS"), required=True)
-    parser.add_argument("--out", type=Path, required=True, help="markdown table")
+    parser.add_argument("--out", type=Path, help="markdown table")
     parser.add_argument("--grid", type=Path, help="picture grid of the first pair")
+    parser.add_argument("--pictures", default="pictures", help="the runs' picture folder the grid shows "
+                        "(one written by `redsdf plot RUN --out RUN/NAME --q ...` for another configuration)")
     parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--voxels", type=float, metavar="METRES", help="also a voxel cache of this spacing")
+    parser.add_argument("--grid-only", action="store_true", help="only draw the grid (no evaluation, no timing)")
     args = parser.parse_args()
     header = ("| body | kind | " + " | ".join(c[0] for c in TABLE_COLUMNS[:-1])
               + " | safety margin (mm) | 132 points + gradient, ms (x exact) | size (MB) |")
     lines = [header, "|---|---|" + "---|" * (len(TABLE_COLUMNS) + 2)]
-    for body, single, links in args.pair:
-        lines += rows_for(body, (Path(single), Path(links)), args.repeats, args.voxels, args.out.parent)
-    write_text(args.out, "\n".join(lines) + "\n")
-    print("\n".join(lines))
+    if not args.grid_only:
+        if args.out is None:
+            parser.error("--out is needed unless --grid-only")
+        for body, single, links in args.pair:
+            lines += rows_for(body, (Path(single), Path(links)), args.repeats, args.voxels, args.out.parent)
+        write_text(args.out, "\n".join(lines) + "\n")
+        print("\n".join(lines))
     if args.grid:
         _, single, links = args.pair[0]
         with tempfile.TemporaryDirectory() as tmp:
             for kind, run in zip(KINDS, (single, links)):
-                (Path(tmp) / kind).symlink_to(Path(run).resolve())
-            figure_grid(Path(tmp), KINDS, args.grid)
+                (Path(tmp) / kind).mkdir()
+                (Path(tmp) / kind / "pictures").symlink_to((Path(run) / args.pictures).resolve())
+            figure_grid(Path(tmp), KINDS, args.grid, columns=GRID)
 
 
 if __name__ == "__main__":

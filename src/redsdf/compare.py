@@ -182,19 +182,20 @@ def format_table(reports: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure_grid(out: Path, methods: tuple[str, ...], png: Path) -> Path:
-    """One row per method, the columns of GRID_COLUMNS, from the pictures in ``out``/METHOD/pictures."""
+def figure_grid(out: Path, methods: tuple[str, ...], png: Path,
+                columns: tuple[tuple[str, str], ...] = GRID_COLUMNS) -> Path:
+    """One row per method, ``columns`` (file, title) across, from the pictures in ``out``/METHOD/pictures."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.image import imread
 
     from redsdf.atomic import atomic_path
 
-    fig = Figure(figsize=(4 * len(GRID_COLUMNS), 3.6 * len(methods)))
+    fig = Figure(figsize=(4 * len(columns), 3.6 * len(methods)))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(len(methods), len(GRID_COLUMNS), squeeze=False)
+    axes = fig.subplots(len(methods), len(columns), squeeze=False)
     for row, name in enumerate(methods):
-        for col, (file, title) in enumerate(GRID_COLUMNS):
+        for col, (file, title) in enumerate(columns):
             ax = axes[row][col]
             ax.set_axis_off()
             picture = out / name / "pictures" / file

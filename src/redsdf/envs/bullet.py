@@ -20,6 +20,10 @@ from redsdf.geometry.bodies import resolve_package_uri
 from redsdf.geometry.urdf import resolve_urdf
 
 CACHE = Path.home() / ".cache" / "redsdf" / "bullet"  # URDFs and hull meshes written for pybullet
+# Contacts shallower than this are not collisions: the convex pieces are within a few millimetres of the meshes,
+# and with the open link pieces closed by their hulls, TIAGo++'s arm link 5 grazes its tool link by 0.1 to 0.3 mm
+# in many configurations, where the meshes do not touch (the mesh check counts penetrations over 2 mm).
+CONTACT_DEPTH = 0.001  # metres
 
 
 def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = CACHE) -> Path:
@@ -221,9 +225,10 @@ class BulletRobot:
             self._call("stepSimulation")
 
     def contacts(self) -> list[Contact]:
-        """Self-contacts of the last step between links that are not exempt, deepest first."""
+        """Self-contacts of the last step between links that are not exempt, deeper than CONTACT_DEPTH, deepest
+        first."""
         found = [Contact(self.link_names[c[3]], self.link_names[c[4]], -c[8])
-                 for c in self._call("getContactPoints", self.robot, self.robot) if c[8] <= 0]
+                 for c in self._call("getContactPoints", self.robot, self.robot) if c[8] < -CONTACT_DEPTH]
         return sorted(found, key=lambda c: -c.depth)
 
     def point_on_link(self, link: str, offset: np.ndarray) -> np.ndarray:

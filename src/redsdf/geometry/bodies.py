@@ -135,9 +135,10 @@ def closed_pieces(mesh: trimesh.Trimesh, hull_open: bool = False) -> list[trimes
     base stayed 3.5 mm off at the median in 12 minutes, its surface 1 cm out).
     """
     pieces = mesh.split(only_watertight=False) if len(mesh.faces) else []
-    pieces = [clean_part(p) for p in pieces if len(p.faces) > 0]
-    if hull_open:
-        pieces = [p if p.is_watertight else _solid_hull(p) for p in pieces]
+    with np.errstate(invalid="ignore", divide="ignore"):  # trimesh divides by the zero volume of a flat piece
+        pieces = [clean_part(p) for p in pieces if len(p.faces) > 0]
+        if hull_open:
+            pieces = [p if p.is_watertight else _solid_hull(p) for p in pieces]
     return sorted((p for p in pieces if len(p.faces) > 0), key=lambda p: -len(p.faces))
 
 

@@ -214,8 +214,8 @@ class LinkField(Field):
     def _candidates(self, local: torch.Tensor, s: torch.Tensor, distances: torch.Tensor):
         """(G, N) bool masks of the groups to ask, in two rounds (branch and bound): first, at each point, the group
         whose bounding sphere comes nearest; then every other group whose sphere could still hold something
-        nearer than that answer (``distances``, filled in between). None past the blend. On TIAGo++ the second
-        round asks about one group for every 30 points, against 6 of 9 groups per point for the spheres alone."""
+        nearer than that answer (``distances``, filled in between). None past the blend. The spheres alone would
+        ask most groups at most points; the first answer is a far tighter bound than any sphere's far side."""
         gap = (local - self._group_centres[:, None]).norm(dim=2)  # (G, N)
         lower = gap - self._group_radii[:, None]  # no surface of the group is nearer than this
         near = s <= _FAR
