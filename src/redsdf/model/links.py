@@ -35,7 +35,7 @@ import torch
 
 from redsdf.errors import InputError
 from redsdf.geometry.kinematics import Chain
-from redsdf.model.field import Field
+from redsdf.model.field import Field, LearnedField
 
 KIND = "links"  # model.json "kind" of a per-link checkpoint
 LinkQuery = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]  # x (M, 3) group frame -> d (M,), grad (M, 3)
@@ -95,10 +95,12 @@ class LinkField(Field):
         self.joint_limits = np.stack([chain.lower, chain.upper], axis=1) if self.joint_names else None
         self.metadata = metadata or {}
         base = np.asarray(base, dtype=np.float64)
+        self._base = base
         self._base_rotation = torch.tensor(base[:3, :3], dtype=torch.float32)
         self._base_translation = torch.tensor(base[:3, 3], dtype=torch.float32)
         self._centre = torch.tensor(np.asarray(centre, dtype=np.float64), dtype=torch.float32)
         self.radius = float(radius)
+        self._centre_root = (self._centre - self._base_translation) @ self._base_rotation  # x_c in the root frame
         self._frames = np.array([chain.link_index[g.name] for g in self.groups])
         self._group_centres = torch.tensor(np.array([g.centre for g in self.groups]), dtype=torch.float32)
         self._group_radii = torch.tensor([g.radius for g in self.groups], dtype=torch.float32)
@@ -108,10 +110,7 @@ class LinkField(Field):
         """(3,) x_c in metres, base frame."""
         return self._centre.numpy().astype(float)
 
-    @property
-    def safety_margin(self) -> float:
-        """Metres: the margin measured when the model was evaluated (its metadata), 0 if it never was."""
-        return float((self.metadata.get("safety_margin") or {}).get("metres") or 0.0)
+    safety_margin = LearnedField.safety_margin  # the margin its metadata records
 
     # --- the Field contract -------------------------------------------------------------------------------------
 
@@ -159,7 +158,7 @@ class LinkField(Field):
                 rows = torch.nonzero(asked[k]).squeeze(1)
                 if len(rows) == 0:
                     continue
-                d, g = self._ask(group, local[k, rows], gradient)
+                d, g = self._ask(group, local[k, rows], local[k, rows] - self._group_centres[k], gradient)
                 distances[k, rows] = d
                 if not gradient:
                     continue
@@ -178,10 +177,10 @@ class LinkField(Field):
         return distance, total @ self._base_rotation.T, (local, gradients, weights, s)
 
     @staticmethod
-    def _ask(group: LinkGroup, x: torch.Tensor, gradient: bool):
-        """A group's distance (M,) and gradient (M, 3) or None at x (M, 3) in its frame: its network within its
-        reach, the nearest hull vertex beyond, mixed linearly (with the mix's own gradient) in between."""
-        offset = x - torch.as_tensor(group.centre, dtype=x.dtype)
+    def _ask(group: LinkGroup, x: torch.Tensor, offset: torch.Tensor, gradient: bool):
+        """A group's distance (M,) and gradient (M, 3) or None at x (M, 3) in its frame (``offset``: x minus the
+        group's centre): its network within its reach, the nearest hull vertex beyond, mixed linearly (with the
+        mix's own gradient) in between."""
         gap = offset.norm(dim=1)
         far = torch.zeros_like(gap) if group.anchors is None else ((gap / group.reach - 0.8) / 0.2).clamp(0, 1)
         d = torch.zeros_like(gap)
@@ -206,10 +205,6 @@ class LinkField(Field):
                     + (d_anchor - d[beyond]).unsqueeze(1) * dt
             d[beyond] = (1 - t) * d[beyond] + t * d_anchor
         return d, g
-
-    @property
-    def _centre_root(self) -> torch.Tensor:
-        return (self._centre - self._base_translation) @ self._base_rotation
 
     def _candidates(self, local: torch.Tensor, s: torch.Tensor, distances: torch.Tensor):
         """(G, N) bool masks of the groups to ask, in two rounds (branch and bound): first, at each point, the group
@@ -288,7 +283,7 @@ class LinkField(Field):
         metadata = {**carried, "format": FORMAT, "version": FORMAT_VERSION, "kind": KIND,
                     "architecture": {"name": KIND, "composition": asdict(self.config), "groups": groups},
                     "kinematics": self.chain.to_dict(),
-                    "base": self._base_matrix().tolist(),
+                    "base": self._base.tolist(),
                     "centre": self.centre.tolist(), "radius": self.radius,
                     "input": {"x": "metres, body base frame, shape (N, 3)", "joint_names": list(self.joint_names)},
                     **(extra or {})}
@@ -301,10 +296,6 @@ class LinkField(Field):
         self.metadata = {k: v for k, v in metadata.items() if k not in ("format", "version")}
         return directory
 
-    def _base_matrix(self) -> np.ndarray:
-        base = np.eye(4)
-        base[:3, :3], base[:3, 3] = self._base_rotation.numpy(), self._base_translation.numpy()
-        return base
 
 
 def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radius: float, body_name: str,

@@ -35,6 +35,7 @@ class VoxelGrid:
         self.low = torch.tensor(low, dtype=torch.float32)
         self.spacing = float(spacing)
         self.high = self.low + torch.tensor([(n - 1) * spacing for n in self.shape], dtype=torch.float32)
+        self._cells = (torch.tensor(self.shape, dtype=torch.float32) - 1).clamp_min(1)  # grid_sample's scale
         axes = [low[k] + spacing * np.arange(self.shape[k]) for k in range(3)]
         points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         exact = ExactDistance(body)
@@ -61,8 +62,7 @@ class VoxelGrid:
 
     def _trilinear(self, index: torch.Tensor) -> torch.Tensor:
         """(M, 4) value and gradient interpolated at fractional grid indices (M, 3)."""
-        size = torch.tensor(self.shape, dtype=torch.float32) - 1
-        unit = 2 * index / size.clamp_min(1) - 1  # grid_sample's [-1, 1], align_corners=True
+        unit = 2 * index / self._cells - 1  # grid_sample's [-1, 1], align_corners=True
         grid = unit.flip(1).view(1, 1, 1, -1, 3)  # its last axis runs (W, H, D) = (z, y, x)
         out = torch.nn.functional.grid_sample(self._table, grid, mode="bilinear", align_corners=True)
         return out.view(4, -1).T
