@@ -4,6 +4,10 @@
     python benchmarks/make_shipped_models.py train tiago-self OUT --minutes 80
     python benchmarks/make_shipped_models.py data human OUT --range-fraction 0.4 --configs 2000 --points 3000
     python benchmarks/make_shipped_models.py train human OUT --range-fraction 0.4 --minutes 45
+    # the human over motion poses (issue 12): clips, data from their frames, evaluation on held-out clips
+    redsdf clips --count 60 --seed 1000000 --out OUT/clips && redsdf clips --count 20 --seed 2000000 --out HELD_OUT
+    redsdf data human --clips OUT/clips --configs 2000 --points 3000 --out OUT/data
+    python benchmarks/make_shipped_models.py train human OUT --from-data --minutes 30 --held-out-clips HELD_OUT
     # then a second run of each from the first one's weights, data in OUT2/data (a link to OUT/data):
     python benchmarks/make_shipped_models.py train tiago-self OUT2 --init OUT --lr 3e-4 --minutes 30
     python benchmarks/make_shipped_models.py train human OUT2 --range-fraction 0.4 --init OUT --lr 3e-4 --minutes 30
@@ -47,8 +51,16 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=60.0, help="training budget")
     parser.add_argument("--init", help="start from this model's weights (a second, fine-tuning run)")
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--from-data", action="store_true", help="train: the body as OUT/data records it (the "
+                        "joint limits of motion clips), not the preset")
+    parser.add_argument("--held-out-clips", type=Path, help="train: evaluate on 200 poses of these clips instead")
     args = parser.parse_args()
-    body = load_articulated(args.body, range_fraction=args.range_fraction)
+    if args.from_data:
+        from redsdf.geometry.articulated import body_from_spec
+
+        body = body_from_spec(Dataset(args.out / "data").body["spec"])
+    else:
+        body = load_articulated(args.body, range_fraction=args.range_fraction)
     if args.stage == "data":
         make = human_data_config if args.body == "human" else ArticulatedDataConfig
         start = time.time()
@@ -58,7 +70,12 @@ def main() -> None:
     dataset = Dataset(args.out / "data")
     config = shipped_train_config(lr=args.lr, init=args.init)
     model = train(dataset, args.out, timed(config, dataset, args.minutes, args.out))
-    held_out, _ = sample_configurations(body, 200, seed=[0, 1_000_003])
+    if args.held_out_clips:
+        from redsdf.motion import clip_poses, read_clips
+
+        held_out = clip_poses([c for _, c in read_clips(args.held_out_clips)], 200, seed=1)
+    else:
+        held_out, _ = sample_configurations(body, 200, seed=[0, 1_000_003])
     report = evaluate_configurations(model, body, held_out, EvalConfig(chamfer_resolution=0), progress=True)
     record_evaluation(model, args.out, report)
     print(json.dumps({k: report[k] for k in ("near", "mid", "far", "configurations")}, indent=1))

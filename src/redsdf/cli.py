@@ -101,11 +101,12 @@ def _add_urdf_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--allow-collisions", action="store_true", help="keep self-colliding configurations")
 
 
-def _articulated_body(args, urdf: str):
+def _articulated_body(args, urdf: str, limits: tuple = ()):
     from redsdf.geometry.articulated import load_articulated
 
     overrides = {"exclude": tuple(args.exclude or ()), "joints": tuple(args.joints) if args.joints else None,
-                 "hull_below": tuple(args.hull_below or ()), "up": args.up, "range_fraction": args.range_fraction}
+                 "hull_below": tuple(args.hull_below or ()), "up": args.up, "range_fraction": args.range_fraction,
+                 "limits": tuple(limits)}
     return load_articulated(urdf, **overrides)
 
 
@@ -127,14 +128,65 @@ def cmd_data_urdf(args, human: bool = False) -> None:
     else:
         body = _articulated_body(args, "human" if human else args.urdf)
     base = human_data_config() if human else ArticulatedDataConfig()
-    dataset = build_articulated(body, args.out, _articulated_data_config(args, base), workers=args.workers,
-                                ray_address=args.ray)
+    config = _articulated_data_config(args, base)
+    if getattr(args, "clips", None):
+        body, config = _clip_poses(args, body, config)
+    dataset = build_articulated(body, args.out, config, workers=args.workers, ray_address=args.ray)
     print(f"wrote {len(dataset)} rows of {len(dataset.configs)} configurations of '{body.name}' "
           f"({body.dof} joints) to {args.out}")
 
 
+def _clip_poses(args, body, config):
+    """The data's poses drawn from the frames of the clips in ``args.clips``, kept in the dataset folder
+    (poses.npy), and the body narrowed to their range (BodySpec.limits) so the model refuses poses far outside."""
+    import numpy as np
+
+    from redsdf.atomic import atomic_path
+    from redsdf.motion import clip_poses, pose_limits, read_clips
+
+    if not hasattr(body, "spec") or not hasattr(body.spec, "limits"):
+        raise RedsdfError("--clips narrows a URDF body's joint limits; for SMPL give --pose-range instead")
+    clips = [c.for_body(body.joint_names) for _, c in read_clips(args.clips)]
+    path = Path(args.out) / "poses.npy"
+    if not path.is_file():
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as handle:
+                np.save(handle, clip_poses(clips, config.configs, seed=config.seed))
+    poses = np.load(path)
+    body = _articulated_body(args, "human", limits=pose_limits(poses, body.joint_names, args.pose_margin))
+    return body, replace(config, poses=str(path.resolve()))
+
+
 def cmd_data_human(args) -> None:
     cmd_data_urdf(args, human=True)
+
+
+def cmd_clips(args) -> None:
+    import math
+
+    if args.amass:
+        from redsdf.geometry.smpl import SmplBody, SmplSpec
+        from redsdf.motion import write_clip
+        from redsdf.motion.amass import read_amass
+
+        if not args.smpl:
+            raise RedsdfError("--amass needs --smpl MODEL_DIR (the SMPL body the clips pose)")
+        body = SmplBody(SmplSpec(args.smpl, pose_range=math.pi))
+        files = sorted(Path(args.amass).glob("*.npz"))
+        if not files:
+            raise RedsdfError(f"no AMASS files (*.npz) in {args.amass}")
+        for file in files:
+            write_clip(read_amass(file, body, every=args.every), Path(args.out) / file.name)
+        print(f"wrote {len(files)} clips to {args.out}")
+        return
+    from redsdf.motion.pick_place import PickPlaceConfig, write_clips
+
+    if args.count < 1:
+        raise RedsdfError(f"--count must be at least 1, got {args.count}")
+    paths = write_clips(args.out, list(range(args.seed, args.seed + args.count)),
+                        PickPlaceConfig(duration_s=args.seconds), workers=args.workers or os.cpu_count() or 1,
+                        progress=not args.quiet)
+    print(f"wrote {len(paths)} pick-and-place clips to {args.out}")
 
 
 def cmd_train(args) -> None:
@@ -178,6 +230,11 @@ def _held_out(args, model, body):
 
     from redsdf.fit import held_out_configurations
 
+    if args.clips:
+        from redsdf.motion import clip_poses, read_clips
+
+        clips = [c.for_body(body.joint_names) for _, c in read_clips(args.clips)]
+        return clip_poses(clips, args.configs, seed=args.seed)
     if args.test_split:
         from redsdf.dataset import Dataset
 
@@ -338,6 +395,10 @@ def build_parser() -> argparse.ArgumentParser:
     human.add_argument("--smpl", metavar="MODEL_DIR", help="a SMPL body instead, from your model files (folder "
                        "with smpl/SMPL_NEUTRAL.pkl; licence-gated, never shipped; needs pip install smplx)")
     human.add_argument("--gender", default="neutral", choices=("neutral", "female", "male"), help="with --smpl")
+    human.add_argument("--clips", metavar="DIR", help="draw the poses from the frames of these clips (redsdf clip "
+                       "files, `redsdf clips`) instead of uniformly; the model then accepts their range")
+    human.add_argument("--pose-margin", type=float, default=0.1, help="with --clips: radians added on each side "
+                       "of the clips' range of each joint")
     human.add_argument("--pose-range", type=float, default=0.5, help="with --smpl: radians per axis-angle "
                        "component of the sampled body poses")
     _add_urdf_options(human)
@@ -362,6 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--configs", type=int, default=200, help="articulated bodies: fresh held-out configurations")
     ev.add_argument("--test-split", action="store_true", help="articulated bodies: the test configurations of the "
                     "training data instead")
+    ev.add_argument("--clips", metavar="DIR", help="articulated bodies: --configs poses drawn from the frames of "
+                    "these clips (held-out motions) instead")
     ev.add_argument("--record", action="store_true", help="also keep the report in the model folder (eval.json, "
                     "eval.md) and its summary in model.json")
     ev.set_defaults(run=cmd_eval)
@@ -406,6 +469,20 @@ def build_parser() -> argparse.ArgumentParser:
                     "at the first of --threads")
     bn.add_argument("--json", help="also write the numbers here")
     bn.set_defaults(run=cmd_bench)
+
+    cl = commands.add_parser("clips", help="human motion clips: pick-and-place motions of the default human at "
+                             "the shared-workspace table, or AMASS files for a SMPL body")
+    cl.add_argument("--out", required=True, help="folder for the clips (clips already there are kept)")
+    cl.add_argument("--count", type=int, default=10, help="generated clips")
+    cl.add_argument("--seed", type=int, default=0, help="first clip's seed (the HRI experiment uses 0 up; the "
+                    "shipped human-motion model was trained on 1000000 up)")
+    cl.add_argument("--seconds", type=float, default=32.0, help="length of each generated clip")
+    cl.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    cl.add_argument("--amass", metavar="DIR", help="convert the AMASS .npz files here instead (needs --smpl)")
+    cl.add_argument("--smpl", metavar="MODEL_DIR", help="with --amass: your SMPL model files")
+    cl.add_argument("--every", type=int, default=4, help="with --amass: keep every n-th frame (120 Hz -> 30 Hz)")
+    cl.add_argument("--quiet", action="store_true", help="no progress bar")
+    cl.set_defaults(run=cmd_clips)
 
     from redsdf.experiments.methods import METHODS
 

@@ -44,6 +44,8 @@ class ArticulatedDataConfig:
     # (measured on a two-box arm: 2 cm rows 1.4 mm from the surface); exact labels remove that error
     configs_per_shard: int = 8
     seed: int = 0
+    poses: str | None = None  # a .npy file of (C, dof) configurations to take in order instead of sampling them
+    # (the poses of motion clips, paper III-B's humans); its hash is part of the dataset's identity
 
     def __post_init__(self) -> None:
         if self.route not in ("dense", "sensor"):
@@ -82,9 +84,13 @@ def make_shard(spec: dict, config: dict, index: int) -> tuple[int, np.ndarray, n
     torch.set_num_threads(1)
     body = _body(spec)
     config = ArticulatedDataConfig(**config)
-    configs, record = sample_configurations(body, config.shard_size(index), seed=[config.seed, index],
-                                            reject_collisions=config.reject_collisions)
     first = index * config.configs_per_shard
+    if config.poses is not None:  # given poses (motion clips) are taken as they are
+        configs = body.check_q(np.load(config.poses)[first:first + config.shard_size(index)])
+        record = {"attempts": len(configs), "accepted": len(configs), "rejected": 0, "from": "poses"}
+    else:
+        configs, record = sample_configurations(body, config.shard_size(index), seed=[config.seed, index],
+                                                reject_collisions=config.reject_collisions)
     rows = [configuration_rows(body, q, config, seed=[config.seed, index, k], config_index=first + k)
             for k, q in enumerate(configs)]
     return index, np.concatenate(rows), configs, record
@@ -127,6 +133,8 @@ def build_articulated(body: ArticulatedBody, out: str | os.PathLike, config: Art
     config = config or ArticulatedDataConfig()
     info = {"route": config.route, "augmentation": "redsdf", "levels": list(config.levels),
             "config": json.loads(json.dumps(asdict(config)))}
+    if config.poses is not None:
+        info["poses_sha256"] = _check_poses(config.poses, config.configs, body.dof)
     try:
         done = Dataset(out)
         if done.body.get("fingerprint") == body.fingerprint and done.meta["info"] == info:
@@ -146,6 +154,19 @@ def build_articulated(body: ArticulatedBody, out: str | os.PathLike, config: Art
     shards = sorted(writer.meta["shards"], key=lambda s: s["index"])
     configs = np.concatenate([np.asarray(s["configs"], dtype=np.float64).reshape(-1, body.dof) for s in shards])
     return writer.finish(configs)
+
+
+def _check_poses(path: str, count: int, dof: int) -> str:
+    """The SHA-256 of a poses file, after checking it holds at least ``count`` poses of ``dof`` values."""
+    import hashlib
+
+    try:
+        poses = np.load(path)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"cannot read poses {path}: {exc}") from None
+    if poses.ndim != 2 or poses.shape[1] != dof or len(poses) < count:
+        raise DatasetError(f"poses {path} must be at least ({count}, {dof}); got {poses.shape}")
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()[:16]
 
 
 def _progress(enabled: bool, total: int, initial: int):

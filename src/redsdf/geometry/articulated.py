@@ -69,12 +69,26 @@ class ArticulatedBody(Reach):
             reference = np.clip(0.0, self.chain.lower, self.chain.upper)
             self.chain.lower = reference - spec.range_fraction * (reference - self.chain.lower)
             self.chain.upper = reference + spec.range_fraction * (self.chain.upper - reference)
+        self._set_limits(spec.limits)
         self.links = tuple(Body(name, tuple(geometry[name])) for name in self.link_names)
         self._chain_index = np.array([self.chain.link_index[n] for n in self.link_names])
         self.name = spec.name or resolve_urdf(spec.urdf).stem
         self.base = np.eye(4)
         if spec.up == "y":
             self.base = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+
+    def _set_limits(self, limits: tuple[tuple[str, float, float], ...]) -> None:
+        """Narrow the joints named in ``limits`` to their (lower, upper), within the URDF's limits."""
+        unknown = [name for name, _, _ in limits if name not in self.chain.joint_names]
+        if unknown:
+            raise InputError(f"limits for joints the body does not move: {', '.join(unknown)}; its joints are "
+                             f"{', '.join(self.chain.joint_names)}")
+        for name, lower, upper in limits:
+            k = self.chain.joint_names.index(name)
+            if lower > upper:
+                raise InputError(f"joint '{name}': lower limit {lower} above upper limit {upper}")
+            self.chain.lower[k] = max(self.chain.lower[k], lower)
+            self.chain.upper[k] = min(self.chain.upper[k], upper)
 
     def _configuration(self, spec: BodySpec, full: Chain) -> tuple[str, ...]:
         movable = [j.name for j in full.joints.values() if j.type in MOVABLE and j.mimic is None]

@@ -138,7 +138,7 @@ class Chain:
             row, col = np.argwhere(outside)[0]
             joint = self.joints[self.joint_names[col]]
             raise InputError(f"q[{col}] = {q[row, col]:.4g} {joint.unit} is outside the limits of joint "
-                             f"'{joint.name}' [{joint.lower:.4g}, {joint.upper:.4g}]")
+                             f"'{joint.name}' [{self.lower[col]:.4g}, {self.upper[col]:.4g}]")
         return q
 
     def _values(self, q: torch.Tensor) -> dict[str, torch.Tensor]:

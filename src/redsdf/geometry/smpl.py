@@ -113,6 +113,15 @@ class SmplBody(Reach):
             vertices = self._model(body_pose=pose).vertices[0].numpy().astype(np.float64)
         return vertices @ self._y_up_to_z_up.T
 
+    @cached_property
+    def pelvis(self) -> np.ndarray:
+        """(3,) metres: SMPL's rest pelvis joint in its canonical (y-up) frame, the centre its root rotates about
+        (``redsdf.motion.amass``)."""
+        import torch
+
+        with torch.no_grad():
+            return self._model(body_pose=torch.zeros(1, self.dof)).joints[0, 0].numpy().astype(np.float64)
+
     def posed(self, q) -> Body:
         return Body(self.name, (trimesh.Trimesh(self.vertices(q), self.faces, process=False),))
 

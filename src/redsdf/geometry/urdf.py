@@ -31,6 +31,8 @@ class BodySpec:
     up: str = "z"  # "y" for models built y-up (example-robot-data's human): turned to z-up
     range_fraction: float = 1.0  # the configuration space: this fraction of each joint's range on either side
     # of the reference pose (zero clipped into the limits); 1 is the URDF's limits
+    limits: tuple[tuple[str, float, float], ...] = ()  # (joint, lower, upper) radians or metres, set after
+    # range_fraction and within the URDF's: a configuration space of one's own (the poses of motion clips)
 
     def __post_init__(self) -> None:
         if self.up not in ("y", "z"):
@@ -46,6 +48,7 @@ class BodySpec:
         values = {k: v for k, v in values.items() if k != "kind"}
         for key in ("exclude", "hull_below"):
             values[key] = tuple(values.get(key, ()))
+        values["limits"] = tuple((str(n), float(lo), float(hi)) for n, lo, hi in values.get("limits", ()))
         if values.get("joints") is not None:
             values["joints"] = tuple(values["joints"])
         return cls(**values)

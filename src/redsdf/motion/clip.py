@@ -1,0 +1,143 @@
+"""Human motion clips: joint angles and the root pose per frame, one small ``.npz`` file per clip.
+
+The format (version 1), every array without pickle so any NumPy reads it:
+
+    format       str          "redsdf-clip"
+    version      int          1
+    fps          float        frames per second
+    joint_names  (J,) str     the body's joints, in its ``joint_names`` order (the default human: 36)
+    q            (T, J) f32   joint angles per frame, radians (metres for a prismatic joint)
+    root         (T, 4, 4) f32  per frame, the pose of the body's base frame in the world: world = root @ body
+    body         str          the body the clip is for ("human": example-robot-data's; "smpl": a SMPL body)
+
+The body frame is the one ``ArticulatedBody.link_poses`` answers in (the default human turned z-up, facing +x,
+the pelvis at the origin, the soles 1.056 m below it).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from redsdf.atomic import atomic_path
+from redsdf.errors import InputError
+
+FORMAT, VERSION = "redsdf-clip", 1
+SUFFIX = ".npz"
+
+
+@dataclass
+class Clip:
+    """One motion: ``q`` (T, J) joint values in ``joint_names`` order and ``root`` (T, 4, 4) world poses of the
+    body's base frame, at ``fps`` frames per second."""
+
+    fps: float
+    joint_names: tuple[str, ...]
+    q: np.ndarray
+    root: np.ndarray
+    body: str = "human"
+
+    def __post_init__(self) -> None:
+        self.joint_names = tuple(str(n) for n in self.joint_names)
+        self.q = np.asarray(self.q, dtype=np.float32)
+        self.root = np.asarray(self.root, dtype=np.float32)
+        frames = len(self.q)
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise InputError(f"a clip needs a positive frame rate, got {self.fps}")
+        if self.q.ndim != 2 or self.q.shape[1] != len(self.joint_names) or frames == 0:
+            raise InputError(f"clip q must be (frames, {len(self.joint_names)}) for its {len(self.joint_names)} "
+                             f"joint names, with at least one frame; got {self.q.shape}")
+        if self.root.shape != (frames, 4, 4):
+            raise InputError(f"clip root must be ({frames}, 4, 4), one pose per frame; got {self.root.shape}")
+        if not (np.isfinite(self.q).all() and np.isfinite(self.root).all()):
+            raise InputError("clip q or root holds NaN or infinite values")
+
+    @property
+    def frames(self) -> int:
+        return len(self.q)
+
+    @property
+    def duration(self) -> float:
+        """Seconds the clip covers (frames / fps)."""
+        return self.frames / self.fps
+
+    def frame_at(self, time_s: float, loop: bool = True) -> int:
+        """The frame shown at ``time_s`` seconds when played at the clip's own rate (each frame held for 1 / fps);
+        past the end the clip starts over with ``loop``, else its last frame stays."""
+        k = int(np.floor(time_s * self.fps + 1e-9))
+        return k % self.frames if loop else min(k, self.frames - 1)
+
+    def for_body(self, joint_names) -> "Clip":
+        """The clip with its joints checked against a body's (same names, same order); InputError naming the
+        first mismatch."""
+        joint_names = tuple(joint_names)
+        if joint_names != self.joint_names:
+            missing = [n for n in joint_names if n not in self.joint_names]
+            extra = [n for n in self.joint_names if n not in joint_names]
+            detail = (f"missing {', '.join(missing[:4])}" if missing else f"unknown {', '.join(extra[:4])}" if extra
+                      else "the same joints in another order")
+            raise InputError(f"the clip's joints are not the body's: {detail}")
+        return self
+
+
+def write_clip(clip: Clip, path: str | os.PathLike) -> Path:
+    """Write ``clip`` to ``path`` (.npz, the module's format), atomically."""
+    path = Path(path)
+    if path.suffix != SUFFIX:
+        raise InputError(f"a clip file ends in {SUFFIX}, got {path.name}")
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(handle, format=np.array(FORMAT), version=np.array(VERSION),
+                                fps=np.array(float(clip.fps)), joint_names=np.array(clip.joint_names),
+                                q=clip.q, root=clip.root, body=np.array(clip.body))
+    return path
+
+
+def read_clip(path: str | os.PathLike) -> Clip:
+    """The clip in ``path``; InputError naming the problem for a missing, truncated or foreign file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"clip file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            values = {k: data[k] for k in data.files}
+    except Exception as exc:  # a truncated zip raises one of several errors
+        raise InputError(f"cannot read clip {path}: {type(exc).__name__}: {exc}") from None
+    if str(values.get("format", "")) != FORMAT:
+        raise InputError(f"{path} is not a redsdf clip (no format '{FORMAT}')")
+    if int(values.get("version", -1)) > VERSION:
+        raise InputError(f"{path} is clip format version {int(values['version'])}; this redsdf reads up to {VERSION}")
+    missing = [k for k in ("fps", "joint_names", "q", "root") if k not in values]
+    if missing:
+        raise InputError(f"clip {path} lacks {', '.join(missing)}")
+    return Clip(float(values["fps"]), tuple(values["joint_names"].tolist()), values["q"], values["root"],
+                str(values.get("body", "human")))
+
+
+def read_clips(folder: str | os.PathLike) -> list[tuple[str, Clip]]:
+    """Every clip in ``folder`` (``*.npz``), sorted by file name, as (name, clip); InputError if there are none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"clip folder not found: {folder}")
+    files = sorted(folder.glob(f"*{SUFFIX}"))
+    if not files:
+        raise InputError(f"no clips (*{SUFFIX}) in {folder}")
+    return [(f.stem, read_clip(f)) for f in files]
+
+
+def clip_poses(clips: list[Clip], count: int, seed: int = 0) -> np.ndarray:
+    """(count, J) float64 poses drawn uniformly from all frames of ``clips`` (without repeats while they last)."""
+    q = np.concatenate([c.q for c in clips]).astype(np.float64)
+    rng = np.random.default_rng(seed)
+    return q[rng.choice(len(q), size=count, replace=count > len(q))]
+
+
+def pose_limits(poses: np.ndarray, joint_names, margin: float = 0.1) -> tuple[tuple[str, float, float], ...]:
+    """Per joint, the range (name, lower, upper) of ``poses`` (C, J) widened by ``margin`` radians on each side:
+    the configuration space a model trained on those poses is asked within (``BodySpec.limits``)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    low, high = poses.min(axis=0) - margin, poses.max(axis=0) + margin
+    return tuple((str(n), round(float(lo), 4), round(float(hi), 4)) for n, lo, hi in zip(joint_names, low, high))
