@@ -8,6 +8,8 @@
     redsdf clips --count 60 --seed 1000000 --out OUT/clips && redsdf clips --count 20 --seed 2000000 --out HELD_OUT
     redsdf data human --clips OUT/clips --configs 2000 --points 3000 --out OUT/data
     python benchmarks/make_shipped_models.py train human OUT --from-data --minutes 30 --held-out-clips HELD_OUT
+    python benchmarks/make_shipped_models.py links human OUT_LINKS --from-data OUT --links human-urdf-links \
+        --held-out-clips HELD_OUT     # the per-link human's groups, asked within the clips' range
     # then a second run of each from the first one's weights, data in OUT2/data (a link to OUT/data):
     python benchmarks/make_shipped_models.py train tiago-self OUT2 --init OUT --lr 3e-4 --minutes 30
     python benchmarks/make_shipped_models.py train human OUT2 --range-fraction 0.4 --init OUT --lr 3e-4 --minutes 30
@@ -42,7 +44,7 @@ def shipped_train_config(lr: float = 1e-3, init: str | None = None) -> TrainConf
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("stage", choices=("data", "train"))
+    parser.add_argument("stage", choices=("data", "train", "links"))
     parser.add_argument("body", help="preset: tiago-self or human")
     parser.add_argument("out", type=Path)
     parser.add_argument("--configs", type=int, default=800)
@@ -51,14 +53,15 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=60.0, help="training budget")
     parser.add_argument("--init", help="start from this model's weights (a second, fine-tuning run)")
     parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--from-data", action="store_true", help="train: the body as OUT/data records it (the "
-                        "joint limits of motion clips), not the preset")
+    parser.add_argument("--from-data", nargs="?", const="", metavar="RUN", help="the body as RUN/data (default "
+                        "OUT/data) records it (the joint limits of motion clips), not the preset")
+    parser.add_argument("--links", help="links: the per-link model whose groups are asked within the new limits")
     parser.add_argument("--held-out-clips", type=Path, help="train: evaluate on 200 poses of these clips instead")
     args = parser.parse_args()
-    if args.from_data:
+    if args.from_data is not None:
         from redsdf.geometry.articulated import body_from_spec
 
-        body = body_from_spec(Dataset(args.out / "data").body["spec"])
+        body = body_from_spec(Dataset(Path(args.from_data or args.out) / "data").body["spec"])
     else:
         body = load_articulated(args.body, range_fraction=args.range_fraction)
     if args.stage == "data":
@@ -67,9 +70,19 @@ def main() -> None:
         build_articulated(body, args.out / "data", make(configs=args.configs, surface_points=args.points), workers=2)
         (args.out / "data" / "generation_seconds.txt").write_text(f"{time.time() - start:.1f}\n")
         return
-    dataset = Dataset(args.out / "data")
-    config = shipped_train_config(lr=args.lr, init=args.init)
-    model = train(dataset, args.out, timed(config, dataset, args.minutes, args.out))
+    if args.stage == "links":
+        import redsdf
+
+        model = redsdf.load(args.links).with_limits(body.limits)
+        model.metadata["body"] = body.describe()
+        model.metadata["made_by"] = (f"the groups of {args.links} (unchanged), joint limits of the body in "
+                                     f"{args.from_data}/data")
+        model.save(args.out)
+        model = redsdf.load(str(args.out))
+    else:
+        dataset = Dataset(args.out / "data")
+        config = shipped_train_config(lr=args.lr, init=args.init)
+        model = train(dataset, args.out, timed(config, dataset, args.minutes, args.out))
     if args.held_out_clips:
         from redsdf.motion import clip_poses, read_clips
 

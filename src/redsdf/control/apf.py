@@ -113,14 +113,19 @@ class Obstacle:
     ``joints`` names, for each of the field's joints (``field.joint_names`` order), the robot joint that feeds
     it; a field joint the robot does not control takes its value from ``held``. ``clearance`` (P,) metres is
     subtracted from the field's distance (the radius of a sphere centred on each point, for the sphere model).
+    ``repulsion`` is this obstacle's eq. 5-6 (None: the controller's). A ``moving`` obstacle is something else
+    than the robot (a person): its configuration (the field's q) and its pose come with every step
+    (``Controller.step(..., observed=...)``), and ``joints`` stays empty.
     """
 
     name: str
     field: Field
     points: str
-    joints: tuple[str, ...]
+    joints: tuple[str, ...] = ()
     held: dict[str, float] = field(default_factory=dict)
     clearance: np.ndarray | None = None
+    repulsion: RepulsionConfig | None = None
+    moving: bool = False
 
 
 @dataclass
@@ -168,7 +173,7 @@ class Controller:
             self.weights = np.where(finite, self.max_speed / self.max_speed[finite].max(), 1.0)
         self.pids = {hand: PID(pid or PIDConfig()) for hand in self.hands}
         self._last_fault = ""
-        self._field_q = [self._q_map(o) for o in self.obstacles]
+        self._field_q = [None if o.moving else self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
                            for o in self.obstacles]
 
@@ -187,16 +192,20 @@ class Controller:
         for pid in self.pids.values():
             pid.reset()
 
-    def step(self, q: np.ndarray, targets: dict[str, np.ndarray]) -> ControlStep:
+    def step(self, q: np.ndarray, targets: dict[str, np.ndarray],
+             observed: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> ControlStep:
         """Joint velocities for configuration q (dof,) and hand targets (3,) metres in the base frame.
 
-        Never raises: a NaN, a q outside its limits or a failed distance query gives zero velocity, with the
-        reason in the result and in the log.
+        ``observed`` gives each moving obstacle by name its configuration (its field's q, field joint order) and
+        its pose (4, 4) in the robot's base frame (x_base = pose @ x_field).
+
+        Never raises: a NaN, a q outside its limits, a moving obstacle not observed or a failed distance query
+        gives zero velocity, with the reason in the result and in the log.
         """
         start = time.perf_counter()
         try:
             q = self._checked(np.asarray(q, dtype=np.float64))
-            step = self._step(q, targets)
+            step = self._step(q, targets, observed or {})
         except Exception as exc:  # the fail-safe: any fault stops the robot, the loop goes on
             reason = f"{type(exc).__name__}: {exc}"
             if reason != self._last_fault:  # once per fault, not 60 times a second
@@ -218,7 +227,7 @@ class Controller:
                              f"[{self.lower[k]:.4g}, {self.upper[k]:.4g}]")
         return np.clip(q, self.lower, self.upper)
 
-    def _step(self, q: np.ndarray, targets: dict[str, np.ndarray]) -> ControlStep:
+    def _step(self, q: np.ndarray, targets: dict[str, np.ndarray], observed: dict) -> ControlStep:
         points = self.kinematics(q)
         qdot = np.zeros(len(q))
         for hand, group in self.hands.items():
@@ -229,17 +238,22 @@ class Controller:
         pushes: dict[str, list[torch.Tensor]] = {}
         nearest = float("inf")
         q32 = torch.from_numpy(q.astype(np.float32))
-        for obstacle, (template, fed, index), clearance in zip(self.obstacles, self._field_q, self._clearance):
-            field_q = torch.from_numpy(template.copy())
-            field_q[fed] = q32[index]
+        for obstacle, q_map, clearance in zip(self.obstacles, self._field_q, self._clearance):
             x = points[obstacle.points][0].float()
-            distance, gradient = obstacle.field.distance(x, field_q)
+            if obstacle.moving:
+                distance, gradient = self._moving_distance(obstacle, x, observed)
+            else:
+                template, fed, index = q_map
+                field_q = torch.from_numpy(template.copy())
+                field_q[fed] = q32[index]
+                distance, gradient = obstacle.field.distance(x, field_q)
             if clearance is not None:
                 distance = distance - clearance
             if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
                 raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
             nearest = min(nearest, float(distance.min())) if len(distance) else nearest
-            pushes.setdefault(obstacle.points, []).append(repulsive_velocity(distance, gradient, self.repulsion))
+            repulsion = obstacle.repulsion or self.repulsion
+            pushes.setdefault(obstacle.points, []).append(repulsive_velocity(distance, gradient, repulsion))
         distance_ms = (time.perf_counter() - query_start) * 1e3
         for group, velocities in pushes.items():
             velocity = torch.stack(velocities).mean(dim=0).double()  # eq. 7: the mean over the group's obstacles
@@ -250,3 +264,14 @@ class Controller:
             raise ValueError("the joint velocity is not finite")
         qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)
         return ControlStep(qdot, distance_ms=distance_ms, min_distance=nearest, scale=scale)
+
+    @staticmethod
+    def _moving_distance(obstacle: Obstacle, x: torch.Tensor, observed: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Distance (P,) and gradient (P, 3), base frame, of points x (P, 3) to a moving obstacle as observed."""
+        if obstacle.name not in observed:
+            raise ValueError(f"moving obstacle '{obstacle.name}' was not observed this step")
+        field_q, pose = observed[obstacle.name]
+        pose = torch.as_tensor(np.asarray(pose, dtype=np.float64), dtype=torch.float32)
+        rotation, translation = pose[:3, :3], pose[:3, 3]
+        distance, gradient = obstacle.field.distance((x - translation) @ rotation, np.asarray(field_q))
+        return distance, gradient @ rotation.T

@@ -217,10 +217,13 @@ class BulletRobot:
         """(dof,) the controlled joints' positions, radians or metres."""
         return np.array([s[0] for s in self._call("getJointStates", self.robot, self._controlled)])
 
-    def step(self, q_target: np.ndarray) -> None:
-        """Drive the controlled joints towards q_target (dof,) for one control period."""
+    def step(self, q_target: np.ndarray, qdot: np.ndarray | None = None) -> None:
+        """Drive the controlled joints towards q_target (dof,) for one control period; with ``qdot`` (dof,) the
+        motors also track that velocity. Position targets alone move the joints at about a third of
+        (q_target - q) / dt here (pybullet's position gain, 0.1 per physics step, over 4 steps)."""
+        velocities = {} if qdot is None else {"targetVelocities": [float(v) for v in qdot]}
         self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.POSITION_CONTROL,
-                   targetPositions=[float(v) for v in q_target])
+                   targetPositions=[float(v) for v in q_target], **velocities)
         for _ in range(self.substeps):
             self._call("stepSimulation")
 
@@ -230,6 +233,26 @@ class BulletRobot:
         found = [Contact(self.link_names[c[3]], self.link_names[c[4]], -c[8])
                  for c in self._call("getContactPoints", self.robot, self.robot) if c[8] < -CONTACT_DEPTH]
         return sorted(found, key=lambda c: -c.depth)
+
+    def contacts_with(self, others: dict[int, str]) -> list[Contact]:
+        """Contacts of the last step between the robot and the bodies ``others`` (id -> the name to report:
+        ``add_box``'s ids, a ``PosedBody``'s ``names``), deeper than CONTACT_DEPTH, deepest first."""
+        found = [Contact(self.link_names[c[3]], others[c[2]], -c[8])
+                 for c in self._call("getContactPoints", self.robot) if c[2] in others and c[8] < -CONTACT_DEPTH]
+        return sorted(found, key=lambda c: -c.depth)
+
+    def add_box(self, half_extents, centre, rgba=(0.72, 0.55, 0.38, 1.0)) -> int:
+        """A static box (half extents (3,) metres, centre (3,) world) that collides with the robot; its body id."""
+        half = [float(v) for v in half_extents]
+        shape = self._call("createCollisionShape", self.p.GEOM_BOX, halfExtents=half)
+        visual = self._call("createVisualShape", self.p.GEOM_BOX, halfExtents=half, rgbaColor=list(rgba))
+        return self._call("createMultiBody", baseMass=0, baseCollisionShapeIndex=shape,
+                          baseVisualShapeIndex=visual, basePosition=[float(v) for v in centre])
+
+    def add_posed_body(self, body: ArticulatedBody) -> "PosedBody":
+        """Another articulated body in this simulation (a person), posed from outside every step
+        (``PosedBody.pose``); it collides with the robot, not with itself."""
+        return PosedBody(self, body)
 
     def point_on_link(self, link: str, offset: np.ndarray) -> np.ndarray:
         """(3,) metres, world frame: the point ``offset`` (3,) of link ``link``'s URDF frame, as simulated."""
@@ -272,6 +295,83 @@ class BulletRobot:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class PosedBody:
+    """An articulated body in a BulletRobot's simulation that does not react (a person who pays the robot no
+    attention, paper IV-C): each link is a static body of its own, its collision shape the convex pieces of its
+    mesh (V-HACD, as ``bullet_urdf`` makes them), put where ``pose(q, root)`` says every control step. Static
+    bodies cost the physics nothing but their contacts; a jointed multibody held by motors made each step 3.7
+    times slower here. It collides with the robot, not with itself.
+    """
+
+    def __init__(self, sim: BulletRobot, body: ArticulatedBody, cache: Path = CACHE):
+        self.sim, self.body = sim, body
+        folder = cache / f"{body.name}-{body.fingerprint}"
+        folder.mkdir(parents=True, exist_ok=True)
+        self.ids: dict[str, int] = {}
+        for name, link in zip(body.link_names, body.links):
+            mesh = link.as_mesh()
+            pieces = _convex_pieces(mesh, folder / f"{name}_pieces.obj")
+            self.ids[name] = self._link_body(pieces, _export(mesh, folder / f"{name}_visual.obj")
+                                             if not (folder / f"{name}_visual.obj").is_file()
+                                             else folder / f"{name}_visual.obj")
+        self.id_set = frozenset(self.ids.values())
+        self.names = {v: k for k, v in self.ids.items()}
+
+    def _link_body(self, pieces: Path, visual: Path) -> int:
+        import trimesh
+
+        files = sorted(pieces.parent.glob(f"{pieces.stem}.*.obj"))
+        if not files:  # one file per convex piece: pybullet's shape arrays take mesh files, each made convex
+            loaded = trimesh.load(str(pieces), force="scene", process=False)
+            hulls = [g for g in loaded.geometry.values() if len(g.vertices) >= 4]
+            files = [_export(h, pieces.parent / f"{pieces.stem}.{k:03d}.obj") for k, h in enumerate(hulls)]
+        shape = self.sim._call("createCollisionShapeArray", shapeTypes=[self.sim.p.GEOM_MESH] * len(files),
+                               fileNames=[str(f) for f in files])
+        look = self.sim._call("createVisualShape", self.sim.p.GEOM_MESH, fileName=str(visual),
+                              rgbaColor=[0.25, 0.45, 0.85, 1.0])
+        return self.sim._call("createMultiBody", baseMass=0, baseCollisionShapeIndex=shape,
+                              baseVisualShapeIndex=look)
+
+    def pose(self, q: np.ndarray, root: np.ndarray) -> None:
+        """Put the body in configuration q (dof,) in ``body.joint_names`` order with its base frame at ``root``
+        (4, 4) in the world (world = root @ body frame; the body frame already turned z-up)."""
+        self.place(np.asarray(root, dtype=np.float64) @ self.body.link_poses(q)[0])
+
+    def place(self, poses: np.ndarray) -> None:
+        """Put every link at its world pose, (L, 4, 4) in ``body.link_names`` order (a clip's frames posed in one
+        batch beforehand)."""
+        for name, pose in zip(self.body.link_names, poses):
+            position, orientation = _position_quaternion(pose)
+            self.sim._call("resetBasePositionAndOrientation", self.ids[name], position, orientation)
+
+    def link_frame(self, link: str) -> np.ndarray:
+        """(4, 4) world pose of link ``link``'s frame, as simulated."""
+        position, orientation = self.sim._call("getBasePositionAndOrientation", self.ids[link])
+        return _matrix(position, orientation)
+
+    def ignore(self, other: int) -> None:
+        """No contacts between this body and body ``other`` (the person and the table they lean on)."""
+        for link in self.ids.values():
+            self.sim._call("setCollisionFilterPair", link, other, -1, -1, 0)
+
+
+def _matrix(position, quaternion) -> np.ndarray:
+    import pybullet
+
+    pose = np.eye(4)
+    pose[:3, :3] = np.array(pybullet.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
+    pose[:3, 3] = position
+    return pose
+
+
+def _position_quaternion(pose: np.ndarray) -> tuple[list[float], list[float]]:
+    """A (4, 4) pose as pybullet's position and (x, y, z, w) quaternion."""
+    import trimesh
+
+    w, x, y, z = trimesh.transformations.quaternion_from_matrix(pose)
+    return [float(v) for v in pose[:3, 3]], [float(x), float(y), float(z), float(w)]
 
 
 def project(camera: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,14 +16,14 @@ CSV_COLUMNS = ("method", "seed", "success", "collision", "final_error_m", "reach
                "distance_ms", "step_ms", "faults")
 
 
-def write_csv(records: list[dict], path: Path) -> None:
-    """One row per episode, the columns of CSV_COLUMNS plus the colliding links."""
+def write_csv(records: list[dict], path: Path, columns: tuple[str, ...] = CSV_COLUMNS) -> None:
+    """One row per episode, ``columns`` of its record plus the colliding links."""
     buffer = io.StringIO()
     writer = csv.writer(buffer)
-    writer.writerow(CSV_COLUMNS + ("collision_links",))
+    writer.writerow(columns + ("collision_links",))
     for r in records:
         links = "+".join(r["collision_detail"]["links"]) if r["collision_detail"] else ""
-        writer.writerow([r[c] for c in CSV_COLUMNS] + [links])
+        writer.writerow([r[c] for c in columns] + [links])
     write_text(path, buffer.getvalue())
 
 
@@ -56,6 +56,26 @@ def plot_distributions(records: list[dict], path: Path) -> None:
     _save(plt, figure, path)
 
 
+def plot_counts(records: list[dict], key: str, label: str, path: Path) -> None:
+    """Per method, the share of episodes at each value of an integer metric (targets reached), as bars."""
+    methods = list(dict.fromkeys(r["method"] for r in records))
+    values = sorted({int(r[key]) for r in records})
+    plt, figure, axes = _figure(1, 1, (9, 4))
+    axis = axes[0, 0]
+    width = 0.8 / max(len(methods), 1)
+    for k, method in enumerate(methods):
+        mine = [int(r[key]) for r in records if r["method"] == method]
+        shares = [100 * mine.count(v) / len(mine) for v in values]
+        axis.bar(np.array(values) + (k - (len(methods) - 1) / 2) * width, shares, width, label=method)
+    axis.set_xlabel(label)
+    axis.set_ylabel("episodes (%)")
+    axis.set_xticks(values)
+    axis.legend(fontsize=8)
+    axis.grid(alpha=0.3, axis="y")
+    figure.tight_layout()
+    _save(plt, figure, path)
+
+
 def plot_nearest_distance(traces: dict[str, dict], path: Path, kappa: dict[str, float] | None = None) -> None:
     """The nearest distance read by each controller over one episode's time (traced records by method)."""
     plt, figure, axes = _figure(1, 1, (8, 4))
@@ -77,12 +97,16 @@ def plot_nearest_distance(traces: dict[str, dict], path: Path, kappa: dict[str, 
     _save(plt, figure, path)
 
 
-def episode_strip(frames: list[tuple[float, np.ndarray, np.ndarray]], path: Path, title: str) -> None:
-    """Pictures of an episode side by side: (time s, RGB image, points of interest (P, 2) in pixels) per frame."""
-    plt, figure, axes = _figure(1, len(frames), (3.2 * len(frames), 3.0))
+def episode_strip(frames: list[tuple[float, np.ndarray, np.ndarray]], path: Path, title: str,
+                  colour: str = "tab:blue", size: float = 3) -> None:
+    """Pictures of an episode side by side: (time s, RGB image, points (P, 2) in pixels) per frame."""
+    width = 3.2 if len(frames) > 1 else 6.4
+    plt, figure, axes = _figure(1, len(frames), (width * len(frames), 0.75 * width))
     for axis, (time_s, image, pixels) in zip(axes[0], frames):
         axis.imshow(image)
-        axis.scatter(pixels[:, 0], pixels[:, 1], color="tab:blue", s=3)
+        inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < image.shape[1]) & (pixels[:, 1] >= 0) & \
+            (pixels[:, 1] < image.shape[0])
+        axis.scatter(pixels[inside, 0], pixels[inside, 1], color=colour, s=size)
         axis.set_title(f"t = {time_s:.1f} s", fontsize=9)
         axis.set_axis_off()
     figure.suptitle(title, fontsize=10)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -15,9 +14,7 @@ import numpy as np
 
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method
-from redsdf.parallel import map_unordered
-
-EPISODES_FILE = "episodes.jsonl"
+from redsdf.experiments.runner import mean_ci, run_episodes
 
 
 @dataclass
@@ -127,67 +124,10 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
 
 def run_experiment(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
                    ray_address: str | None = None, progress: bool = True) -> list[dict]:
-    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds.
-
-    Each finished episode is appended to out/episodes.jsonl at once, so an interrupted run continues with the
-    episodes it had not finished, repeating and losing none. A folder holding another set-up is refused.
-    Returns the records of all episodes, in (seed, method) order.
-    """
-    from tqdm.auto import tqdm
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    setup = _setup(config)
-    _check_setup(out, setup)
-    done = _read_records(out / EPISODES_FILE)
-    wanted = [(m, config.seed + k) for k in range(config.episodes) for m in config.methods]
-    # the first seed's episodes keep their per-step trace, for the distance-over-time plot
-    pending = [(setup, m, s, s == config.seed) for m, s in wanted if (m, s) not in done]
-    bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
-               disable=not progress, file=sys.stderr, dynamic_ncols=True)
-    with open(out / EPISODES_FILE, "a") as log:
-        for record in map_unordered(run_episode, pending, workers=workers or os.cpu_count() or 1,
-                                    ray_address=ray_address):
-            log.write(json.dumps(record) + "\n")
-            log.flush()
-            done[(record["method"], record["seed"])] = record
-            bar.update(1)
-    bar.close()
-    return [done[key] for key in sorted(wanted, key=lambda k: (k[1], config.methods.index(k[0])))]
-
-
-def _check_setup(out: Path, setup: str) -> None:
-    from redsdf.atomic import write_text
-    from redsdf.errors import InputError
-
-    path = out / "setup.json"
-    if path.exists():
-        if json.loads(path.read_text()) != json.loads(setup):
-            raise InputError(f"{out} holds episodes of another set-up (see {path}); use a new --out")
-    else:
-        write_text(path, json.dumps(json.loads(setup), indent=1))
-
-
-def _read_records(path: Path) -> dict[tuple[str, int], dict]:
-    """Finished episodes by (method, seed); a last line cut short by an interrupt is ignored (and rerun)."""
-    records = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            records[(record["method"], record["seed"])] = record
-    return records
-
-
-def _mean_ci(values) -> tuple[float, float]:
-    """Mean and half-width of its 95 % confidence interval (normal approximation); nan for no values."""
-    values = np.asarray(values, dtype=float)
-    if len(values) == 0:
-        return float("nan"), float("nan")
-    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
-    return float(values.mean()), float(half)
+    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds (``run_episodes``).
+    Returns the records of all episodes, in (seed, method) order."""
+    seeds = list(range(config.seed, config.seed + config.episodes))
+    return run_episodes(run_episode, _setup(config), config.methods, seeds, out, workers, ray_address, progress)
 
 
 def summarise(records: list[dict]) -> dict[str, dict]:
@@ -200,9 +140,9 @@ def summarise(records: list[dict]) -> dict[str, dict]:
         summary[method] = {
             "episodes": len(mine), "success_rate": float(np.mean([r["success"] for r in mine])),
             "collisions": int(sum(r["collision"] for r in mine)),
-            "final_error_cm": _mean_ci([100 * r["final_error_m"] for r in mine]),
-            "reach_time_s": _mean_ci([r["reach_time_s"] for r in mine]),
-            "smoothness": _mean_ci([r["smoothness"] for r in free]),
+            "final_error_cm": mean_ci([100 * r["final_error_m"] for r in mine]),
+            "reach_time_s": mean_ci([r["reach_time_s"] for r in mine]),
+            "smoothness": mean_ci([r["smoothness"] for r in free]),
             "distance_ms": float(np.median([r["distance_ms"] for r in mine])),
             "step_ms": float(np.median([r["step_ms"] for r in mine])),
             "faults": int(sum(r["faults"] for r in mine)),

@@ -251,6 +251,22 @@ class LinkField(Field):
         q_gradient.index_add_(0, row, weights[group, row].double().unsqueeze(1) * rate)
         return ((1 - s).double().unsqueeze(1) * q_gradient).float()
 
+    def with_limits(self, limits: np.ndarray) -> "LinkField":
+        """The same groups asked within other joint limits, (dof, 2) radians or metres, kept inside the URDF's.
+        No group learned anything about q, so the range is the kinematics' alone: a per-link model of the human
+        serves the poses of motion clips as it serves uniform ones."""
+        limits = np.asarray(limits, dtype=np.float64)
+        if limits.shape != (self.dof, 2):
+            raise ValueError(f"limits must be ({self.dof}, 2), got {limits.shape}")
+        chain = Chain.from_dict(self.chain.to_dict())
+        urdf = np.array([[chain.joints[n].lower, chain.joints[n].upper] for n in chain.joint_names])
+        chain.lower, chain.upper = np.maximum(limits[:, 0], urdf[:, 0]), np.minimum(limits[:, 1], urdf[:, 1])
+        metadata = json.loads(json.dumps(self.metadata))
+        if "body" in metadata:
+            metadata["body"]["joint_limits"] = np.stack([chain.lower, chain.upper], axis=1).tolist()
+        return LinkField(chain, self.groups, self._base, self.centre, self.radius, self.body_name, self.config,
+                         metadata)
+
     # --- building and checkpoints ---------------------------------------------------------------------------------
 
     @classmethod

@@ -37,10 +37,10 @@ class PickPlaceConfig:
     fps: float = 30.0  # the authors replayed their human at 30 Hz (field notes)
     table_centre: tuple[float, float, float] = (0.8, -0.15, 0.4)  # the authors' HRI table (field notes)
     table_half_extents: tuple[float, float, float] = (0.4, 0.4, 0.4)
-    stand_gap: tuple[float, float] = (0.20, 0.26)  # from the table's far edge to the pelvis, drawn per clip
+    stand_gap: tuple[float, float] = (0.18, 0.24)  # from the table's far edge to the pelvis, drawn per clip
     stand_shift: float = 0.12  # the person stands up to this far along the table from its middle, per clip
     turn: float = 0.12  # radians: how far the person stands turned from facing the robot, per clip
-    reach_depth: tuple[float, float] = (0.05, 0.32)  # how far into the table from its far edge objects lie
+    reach_depth: tuple[float, float] = (0.08, 0.45)  # how far into the table from its far edge objects lie
     reach_side: tuple[float, float] = (-0.10, 0.40)  # sideways from the person's middle, towards the hand's side
     object_height: tuple[float, float] = (0.03, 0.09)  # the grasp point above the table top
     lift: tuple[float, float] = (0.10, 0.22)  # how high an object is carried above its grasp height

@@ -1,0 +1,155 @@
+"""The shared-workspace task of paper IV-C: TIAGo++ at a table reaches a sequence of targets with its right hand
+while a person across the table does pick-and-place from a motion clip, paying the robot no attention; a contact
+of the robot with the person, the table or itself ends the episode.
+
+The robot controls its torso lift and right arm (8 joints) at 60 Hz for 30 s; its left arm stays tucked. The
+person is posed every control step from the clip at the clip's own rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from redsdf.envs.bullet import BulletRobot, Contact, PosedBody
+from redsdf.geometry.articulated import ArticulatedBody, load_articulated
+from redsdf.motion.clip import Clip
+
+JOINTS = ("torso_lift_joint",) + tuple(f"arm_right_{k}_joint" for k in range(1, 8))
+LEFT_ARM = tuple(f"arm_left_{k}_joint" for k in range(1, 8))
+HAND = "right"
+
+
+@dataclass
+class SharedWorkspaceConfig:
+    """The task; defaults are the paper's (IV-C) and, where it is silent, the authors' code (field notes)."""
+
+    control_hz: float = 60.0  # IV-B, IV-C
+    episode_s: float = 30.0
+    substeps: int = 4  # physics steps per control step (authors: 240 Hz)
+    collision: str = "visual"  # the robot's collision model (WholeBodyTaskConfig.collision)
+    table_centre: tuple[float, float, float] = (0.8, -0.15, 0.4)  # metres, robot base frame (authors)
+    table_half_extents: tuple[float, float, float] = (0.4, 0.4, 0.4)  # the top at 0.8 m (authors)
+    targets: int = 9  # per episode, the next active once the current one is reached (IV-C)
+    # Three boxes over the table (centre, half extents; metres) the targets are drawn from in turn, the way a
+    # pick-and-place would go: near the robot, in the middle, and in the person's half.
+    # Their bottoms lie 12 cm above the table top, which the gripper's fingers (5 to 10 cm below the grasping
+    # frame) then clear by more than the table field's reach.
+    target_boxes: tuple = (((0.55, -0.40, 1.00), (0.08, 0.08, 0.06)), ((0.70, -0.12, 1.04), (0.08, 0.08, 0.06)),
+                           ((0.85, -0.30, 0.98), (0.06, 0.10, 0.06)))
+    success_radius: float = 0.03  # metres (IV-B)
+    success_steps: int = 30  # consecutive steps within the radius that reach a target (authors)
+    start_torso: float = 0.3  # metres (authors)
+    start_right: tuple[float, ...] = (0.0, 0.0, np.pi / 2, np.pi / 2, np.pi / 2, 0.0, 0.0)  # radians (authors)
+    tucked_left: tuple[float, ...] = (0.0, np.pi / 2, np.pi / 2, np.pi / 2, 0.0, -1.41, 0.0)  # radians, held: the
+    # authors', but for joint 6, whose -pi/2 lies outside its limit (+-1.414)
+    human_start_s: float = 0.0  # where in the clip an episode starts
+
+    def __post_init__(self) -> None:
+        if self.control_hz <= 0 or self.episode_s <= 0 or self.substeps < 1 or self.targets < 1:
+            raise ValueError("need positive control_hz, episode_s, substeps and targets")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.episode_s * self.control_hz))
+
+
+@dataclass
+class SharedStep:
+    """What one step reports."""
+
+    q: np.ndarray  # (8,) robot joints after the step
+    hand: np.ndarray  # (3,) metres, the right grasping frame
+    human: tuple[np.ndarray, np.ndarray]  # the person's q (36,) and base pose (4, 4) for the next control step
+    contacts: dict[str, list[Contact]] = field(default_factory=dict)  # "human", "table", "self": any ends it
+
+    @property
+    def collision(self) -> tuple[str, Contact] | None:
+        for what in ("human", "table", "self"):
+            if self.contacts.get(what):
+                return what, self.contacts[what][0]
+        return None
+
+
+class SharedWorkspaceEnv:
+    """TIAGo++, the table and a person in pybullet. ``reset(seed, clip)``, then ``step(qdot)`` 60 times a second;
+    the person moves on by the clip between steps."""
+
+    def __init__(self, config: SharedWorkspaceConfig | None = None, robot: ArticulatedBody | None = None,
+                 human: ArticulatedBody | None = None):
+        self.config = config or SharedWorkspaceConfig()
+        c = self.config
+        self.body = robot or load_articulated("tiago")
+        self.human_body = human or load_articulated("human")
+        self.joint_names = JOINTS
+        chain = self.body.chain.restricted(list(self.body.link_names), JOINTS)
+        self.lower, self.upper = chain.lower, chain.upper
+        self.robot = BulletRobot(self.body, JOINTS, dt=c.dt, substeps=c.substeps, collision=c.collision)
+        self.table = self.robot.add_box(c.table_half_extents, c.table_centre)
+        self.human: PosedBody = self.robot.add_posed_body(self.human_body)
+        self.human.ignore(self.table)
+        self.hand_frame = self.body.frame_offset(f"hand_{HAND}_grasping_frame")
+        self.clip: Clip | None = None
+        self.targets = np.zeros((c.targets, 3))
+        self.time_s = 0.0
+
+    @property
+    def start_q(self) -> np.ndarray:
+        return np.array([self.config.start_torso, *self.config.start_right])
+
+    @property
+    def held(self) -> dict[str, float]:
+        """Joints the task holds: the tucked left arm and the head looking ahead."""
+        values = dict(zip(LEFT_ARM, self.config.tucked_left))
+        values.update({n: 0.0 for n in self.body.joint_names if n.startswith("head_")})
+        return values
+
+    def sample_targets(self, seed: int) -> np.ndarray:
+        """(targets, 3) metres: target k uniform in box k mod 3, seeded."""
+        rng = np.random.default_rng([seed, 12])
+        boxes = self.config.target_boxes
+        return np.array([rng.uniform(np.subtract(boxes[k % len(boxes)][0], boxes[k % len(boxes)][1]),
+                                     np.add(boxes[k % len(boxes)][0], boxes[k % len(boxes)][1]))
+                         for k in range(self.config.targets)])
+
+    def reset(self, seed: int, clip: Clip) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """Start pose, the targets of ``seed``, the person at the clip's start: returns q (8,), targets (T, 3)
+        and the person's (q, pose)."""
+        self.clip = clip.for_body(self.human_body.joint_names)
+        # every frame's link poses in one batch: the person is then only placed, step by step
+        self._clip_links = self.clip.root.astype(np.float64)[:, None] @ self.human_body.link_poses(self.clip.q)
+        self.robot.reset(self.start_q, self.held)
+        self.targets = self.sample_targets(seed)
+        self.time_s = self.config.human_start_s
+        human = self._pose_human()
+        return self.robot.q(), self.targets, human
+
+    def _pose_human(self) -> tuple[np.ndarray, np.ndarray]:
+        frame = self.clip.frame_at(self.time_s)
+        self.human.place(self._clip_links[frame])
+        return self.clip.q[frame].astype(np.float64), self.clip.root[frame].astype(np.float64)
+
+    def step(self, qdot: np.ndarray) -> SharedStep:
+        """Apply joint velocities (8,) rad/s (m/s for the torso) for one control period, then move the person
+        on to the clip's frame at the new time."""
+        q = self.robot.q()
+        q_target = np.clip(q + np.asarray(qdot) * self.config.dt, self.lower, self.upper)
+        # the motors track the commanded velocity too: position targets alone lag it threefold (BulletRobot.step)
+        self.robot.step(q_target, (q_target - q) / self.config.dt)
+        contacts = {"human": self.robot.contacts_with(self.human.names),
+                    "table": self.robot.contacts_with({self.table: "table"}), "self": self.robot.contacts()}
+        self.time_s += self.config.dt
+        human = self._pose_human()
+        return SharedStep(self.robot.q(), self.hand(), human, contacts)
+
+    def hand(self) -> np.ndarray:
+        """(3,) metres, the right grasping frame as simulated."""
+        return self.robot.point_on_link(*self.hand_frame)
+
+    def close(self) -> None:
+        self.robot.close()

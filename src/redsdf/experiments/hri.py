@@ -1,0 +1,384 @@
+"""The shared-workspace experiment of paper IV-C (Table I, bottom): TIAGo++ reaches 9 targets over a table while a
+person across it does pick-and-place; every method on the same seeded targets and motion clips, on local cores
+or Ray, resumable, summarised with the paper's metrics.
+
+A method name is ``<distance>-<preset>`` or ``none``:
+- ``none``: no avoidance of the person (the table and the robot's own body are still avoided).
+- ``hands``: the paper's baseline, the person's two hands as spheres of 7 cm (the authors' radius).
+- ``redsdf``: a learned field of the person, posed by the clip every step (``HriExperimentConfig.human_model``).
+Every method keeps the right arm's points of interest away from the table by its exact box distance, and from
+the robot's body and tucked left arm by the self-collision model, as in whole-body control.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
+from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
+from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
+from redsdf.experiments.methods import PoIConfig
+from redsdf.experiments.runner import mean_ci, run_episodes
+from redsdf.motion.clip import Clip, read_clip, read_clips
+
+DISTANCES = ("hands", "redsdf")
+# (kappa m, v_bar m/s) for the person, per distance model and preset. The authors' HRI code used (0.15, 1.5) for
+# the person and (0.05, 1.5) for the table (field notes). Chosen by benchmarks/tune_hri.py on seeds from 100000
+# up (the evaluation uses 0 up): see docs/hri_tuning.md.
+PRESETS: dict[str, dict[str, RepulsionConfig]] = {
+    "hands": {"task": RepulsionConfig(kappa=0.15, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.3, v_bar=2.0)},
+    "redsdf": {"task": RepulsionConfig(kappa=0.15, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.3, v_bar=2.0)},
+}
+TABLE_REPULSION = RepulsionConfig(kappa=0.05, v_bar=1.5)  # the authors' table field
+SELF_REPULSION = RepulsionConfig(kappa=0.05, v_bar=2.0)  # whole-body control's task preset (methods.PRESETS)
+METHODS = ("none",) + tuple(f"{d}-{p}" for p in ("task", "cautious") for d in DISTANCES)
+TABLE_METHODS = ("none", "hands-task", "redsdf-task", "hands-cautious", "redsdf-cautious")  # the paper's order
+HAND_RADIUS = 0.07  # metres: the authors' hand spheres
+HAND_CENTRE = np.array([0.018, -0.07, 0.0])  # metres, in each hand link's frame: the middle of palm and fingers
+
+
+def parse_method(method: str) -> tuple[str, RepulsionConfig | None]:
+    """(distance model, repulsion of the person) of a method name, or ``<distance>:<kappa>:<v_bar>`` (tuning);
+    ValueError listing the names for an unknown one."""
+    if method == "none":
+        return "none", None
+    if ":" in method:
+        distance, kappa, v_bar = method.split(":")
+        if distance in DISTANCES:
+            return distance, RepulsionConfig(kappa=float(kappa), v_bar=float(v_bar))
+    distance, _, preset = method.partition("-")
+    if distance in PRESETS and preset in PRESETS[distance]:
+        return distance, PRESETS[distance][preset]
+    raise ValueError(f"unknown method '{method}'; methods are {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR with "
+                     f"DISTANCE one of {', '.join(DISTANCES)}")
+
+
+@dataclass
+class HriExperimentConfig:
+    """N episodes per method on seeds seed, seed + 1, ... (paper IV-C: 1000 per method)."""
+
+    episodes: int = 1000
+    methods: tuple[str, ...] = TABLE_METHODS
+    seed: int = 0
+    task: SharedWorkspaceConfig = field(default_factory=SharedWorkspaceConfig)
+    poi: PoIConfig = field(default_factory=PoIConfig)  # the right arm's points (IV-B: 66 per arm)
+    self_model: str = "tiago-self-links"  # body + left arm; the right arm's points query it directly
+    human_model: str = "human-motion-links"  # the person's field for the redsdf methods
+    clips: str | None = None  # a folder of the user's clips (episode k plays clip k mod their number), or None:
+    # one generated pick-and-place clip per episode, of the episode's seed
+    threads: int = 1  # torch threads per worker; timings are reported for this many
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"need at least one episode, got {self.episodes}")
+        for method in self.methods:
+            parse_method(method)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+
+class SharedWorkspaceControllers:
+    """Builds the controller of any method, sharing the robot's points and the loaded models."""
+
+    def __init__(self, env: SharedWorkspaceEnv, poi: PoIConfig, self_model: str, human_model: str,
+                 pid: PIDConfig | None = None):
+        self.env, self.self_model, self.human_model, self.pid = env, self_model, human_model, pid
+        body = env.body
+        chain = body.chain.restricted(list(body.link_names), JOINTS)
+        self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
+        link, offset = body.frame_offset(f"hand_{HAND}_grasping_frame")
+        self.points = {"hand": PointsOfInterest((link,), offset[None]),
+                       "arm": on_links(body, tuple(p.format(side=HAND) for p in poi.links), poi.per_arm,
+                                       seed=poi.seed)}
+        self.kinematics = PointKinematics(body.chain, JOINTS, self.points)
+        self._fixed = self._fixed_obstacles()
+        self._human: dict[str, object] = {}
+
+    def _fixed_obstacles(self) -> list[Obstacle]:
+        import redsdf
+        from redsdf.model.primitives import BoxField
+
+        c = self.env.config
+        model = redsdf.load(self.self_model)
+        wanted = ("torso_lift_joint",) + LEFT_ARM
+        if tuple(model.joint_names) != wanted:
+            raise ValueError(f"model '{self.self_model}' is not a TIAGo++ self-collision model (body + left arm): "
+                             f"its joints are {', '.join(model.joint_names)}")
+        held = dict(zip(LEFT_ARM, c.tucked_left))
+        return [Obstacle("body + left arm", model, "arm", wanted, held=held, repulsion=SELF_REPULSION),
+                Obstacle("table", BoxField(c.table_centre, c.table_half_extents, "table"), "arm",
+                         repulsion=TABLE_REPULSION)]
+
+    def human_field(self, distance: str):
+        """The person's field of a distance model (loaded once)."""
+        if distance not in self._human:
+            if distance == "redsdf":
+                import redsdf
+
+                self._human[distance] = redsdf.load(self.human_model)
+            else:
+                from redsdf.model.spheres import SphereField
+
+                self._human[distance] = SphereField(self.env.human_body, ["left_hand", "right_hand"],
+                                                    np.stack([HAND_CENTRE, HAND_CENTRE]),
+                                                    np.full(2, HAND_RADIUS))
+        return self._human[distance]
+
+    def controller(self, method: str) -> Controller:
+        distance, repulsion = parse_method(method)
+        obstacles = list(self._fixed)
+        if distance != "none":
+            obstacles.append(Obstacle("human", self.human_field(distance), "arm", repulsion=repulsion, moving=True))
+        return Controller(self.kinematics, {HAND: "hand"}, obstacles, self.lower, self.upper, self.max_speed,
+                          repulsion=repulsion or PRESETS["redsdf"]["task"], pid=self.pid, dt=self.env.config.dt)
+
+
+@lru_cache(maxsize=2)
+def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
+    """The simulation and controller builder of a worker process, made once per set-up (a JSON string)."""
+    import torch
+
+    values = json.loads(setup)
+    torch.set_num_threads(values["threads"])
+    env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
+    return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
+                                           values["human_model"])
+
+
+@lru_cache(maxsize=16)
+def _controller(setup: str, method: str) -> Controller:
+    return _scene(setup)[1].controller(method)
+
+
+def _setup(config: HriExperimentConfig, clip_files: list[str]) -> str:
+    values = config.to_dict()
+    kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "threads")}
+    return json.dumps({**kept, "clips": clip_files}, sort_keys=True)
+
+
+def episode_clip(setup: str, seed: int, first_seed: int = 0) -> tuple[str, Clip]:
+    """The clip file name and clip an episode of ``seed`` plays: its own generated clip, or the user's clip
+    (seed - first) mod their number."""
+    files = json.loads(setup)["clips"]
+    path = files[(seed - first_seed) % len(files)]
+    return Path(path).stem, read_clip(path)
+
+
+def run_episode(setup: str, method: str, seed: int, trace: bool = False, observer=None) -> dict:
+    """One episode of ``method`` on the targets and clip of ``seed``; pure in its arguments but for timings.
+    ``observer(step, env, q)``, if given, is called after every step (pictures)."""
+    env, _ = _scene(setup)
+    controller = _controller(setup, method)
+    c = env.config
+    first = json.loads(setup).get("first_seed", 0)
+    clip_name, clip = episode_clip(setup, seed, first)
+    q, targets, human = env.reset(seed, clip)
+    controller.reset()
+    active, held, steps, collision, faults = 0, 0, 0, None, []
+    previous, jerk = None, 0.0
+    distance_ms, step_ms, nearest, errors = [], [], [], []
+    for step in range(c.steps):
+        command = controller.step(q, {HAND: targets[active]}, observed={"human": human})
+        if command.reason:
+            faults.append(command.reason)
+        result = env.step(command.qdot)
+        q, human, steps = result.q, result.human, step + 1
+        if observer is not None:
+            observer(steps, env, q)
+        distance_ms.append(command.distance_ms)
+        step_ms.append(command.step_ms)
+        if previous is not None:  # the authors' smoothness: squared joint accelerations of the command
+            jerk += float(np.sum(((command.qdot - previous) * c.control_hz) ** 2))
+        previous = command.qdot
+        error = float(np.linalg.norm(result.hand - targets[active]))
+        if trace:
+            errors.append(error)
+            nearest.append(command.min_distance)
+        hit = result.collision
+        if hit is not None:
+            what, contact = hit
+            collision = {"with": what, "links": [contact.link_a, contact.link_b], "depth_m": contact.depth,
+                         "time_s": steps * c.dt}
+            break
+        held = held + 1 if error < c.success_radius else 0
+        if held >= c.success_steps:
+            active, held = active + 1, 0
+            controller.reset()  # a new target: the PID starts afresh
+            if active == len(targets):
+                break
+    record = {
+        "method": method, "seed": seed, "clip": clip_name, "steps": steps, "collision": collision is not None,
+        "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
+        "smoothness": jerk / max(1, c.steps - 1), "distance_ms": float(np.median(distance_ms)),
+        "step_ms": float(np.median(step_ms)), "faults": len(faults), "first_fault": faults[0] if faults else "",
+    }
+    if trace:
+        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "dt": c.dt}
+    return record
+
+
+def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress: bool) -> list[str]:
+    """The clip files the episodes play: the user's (``config.clips``), or one generated per episode seed in
+    out/clips (made once, kept)."""
+    if config.clips:
+        return [str((Path(config.clips) / f"{name}.npz").resolve()) for name, _ in read_clips(config.clips)]
+    from redsdf.motion.pick_place import PickPlaceConfig, write_clips
+
+    seeds = list(range(config.seed, config.seed + config.episodes))
+    paths = write_clips(out / "clips", seeds, PickPlaceConfig(duration_s=config.task.episode_s + 2.0),
+                        workers=workers, progress=progress)
+    return [str(p.resolve()) for p in paths]
+
+
+def run_experiment(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
+                   ray_address: str | None = None, progress: bool = True) -> list[dict]:
+    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds."""
+    out = Path(out)
+    workers = workers or os.cpu_count() or 1
+    files = prepare_clips(config, out, workers, progress)
+    setup = json.dumps({**json.loads(_setup(config, files)), "first_seed": config.seed}, sort_keys=True)
+    seeds = list(range(config.seed, config.seed + config.episodes))
+    return run_episodes(run_episode, setup, config.methods, seeds, out, workers, ray_address, progress)
+
+
+def summarise(records: list[dict]) -> dict[str, dict]:
+    """Table I (bottom) per method: collisions, targets reached (mean, 95 % interval), smoothness over
+    collision-free episodes, and median distance and control-step times; with what the robot collided."""
+    summary = {}
+    for method in dict.fromkeys(r["method"] for r in records):
+        mine = [r for r in records if r["method"] == method]
+        free = [r for r in mine if not r["collision"]]
+        hits = [r["collision_detail"]["with"] for r in mine if r["collision"]]
+        summary[method] = {
+            "episodes": len(mine), "collisions": len(hits),
+            "collisions_with": {what: hits.count(what) for what in ("human", "table", "self")},
+            "targets": mean_ci([r["targets_reached"] for r in mine]),
+            "all_targets": float(np.mean([r["success"] for r in mine])),
+            "smoothness": mean_ci([r["smoothness"] for r in free]),
+            "distance_ms": float(np.median([r["distance_ms"] for r in mine])),
+            "step_ms": float(np.median([r["step_ms"] for r in mine])),
+            "faults": int(sum(r["faults"] for r in mine)),
+        }
+    return summary
+
+
+def format_table(summary: dict[str, dict], threads: int = 1) -> str:
+    """A markdown table laid out like the paper's Table I, bottom (methods as columns)."""
+    methods = list(summary)
+
+    def row(name: str, cell) -> str:
+        return f"| {name} | " + " | ".join(cell(summary[m]) for m in methods) + " |"
+
+    def pm(value: tuple[float, float], digits: int = 2) -> str:
+        return f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
+
+    def hits(s: dict) -> str:
+        parts = [f"{n} {w}" for w, n in s["collisions_with"].items() if n]
+        return f"{s['collisions']}/{s['episodes']}" + (f" ({', '.join(parts)})" if parts else "")
+
+    return "\n".join(["| | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|",
+                      row("Episodes", lambda s: str(s["episodes"])),
+                      row("# collisions", hits),
+                      row("# targets (of 9)", lambda s: pm(s["targets"])),
+                      row("All 9 reached", lambda s: f"{100 * s['all_targets']:.1f} %"),
+                      row("Smoothness", lambda s: pm(s["smoothness"])),
+                      row(f"Distance time (ms, {threads} thread)", lambda s: f"{s['distance_ms']:.2f}"),
+                      row(f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}"),
+                      row("Fail-safe stops (steps)", lambda s: str(s["faults"]))]) + "\n"
+
+
+def traced_episode(config: HriExperimentConfig, out: Path, method: str, seed: int, frames: int = 0,
+                   every_s: float = 2.5) -> tuple[dict, list]:
+    """One episode in this process with its trace and, with ``frames``, pictures every ``every_s`` seconds:
+    (time s, RGB image, the arm's points of interest in pixels), the 9 targets drawn as green balls."""
+    from redsdf.envs.bullet import project
+
+    files = prepare_clips(config, out, 1, False)
+    setup = json.dumps({**json.loads(_setup(config, files)), "first_seed": config.seed}, sort_keys=True)
+    env, controllers = _scene(setup)
+    every = max(1, int(round(every_s * env.config.control_hz)))
+    pictures = []
+
+    markers = []
+
+    def observe(step: int, env: SharedWorkspaceEnv, q: np.ndarray) -> None:
+        if not markers:
+            markers.extend(env.robot.add_marker(t, radius=0.015) for t in env.targets)
+        if frames and (step == 1 or step % every == 0) and len(pictures) < frames:
+            image, camera = env.robot.render(**SCENE_CAMERA)
+            pixels, _ = project(camera, controllers.kinematics(q)["arm"][0].numpy())
+            pictures.append((step * env.config.dt, image, pixels))
+
+    start = time.perf_counter()
+    try:
+        record = run_episode(setup, method, seed, trace=True, observer=observe)
+    finally:
+        for marker in markers:
+            env.robot.p.removeBody(marker, physicsClientId=env.robot.client)
+    record["wall_s"] = time.perf_counter() - start
+    return record, pictures
+
+
+SCENE_CAMERA = {"eye": (0.35, -2.1, 1.85), "look_at": (0.85, -0.15, 0.85), "fov": 50.0}
+
+
+def run_and_report(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
+                   ray_address: str | None = None, progress: bool = True, pictures: bool = True) -> str:
+    """The experiment and what it leaves in ``out``: episodes.jsonl and .csv, summary.json, table.md and, with
+    ``pictures``, the targets reached per method, the person's 10 cm level set in the scene (paper Fig. 3b) and
+    a strip of the first ReDSDF episode. Returns the table."""
+    from redsdf.experiments import report
+
+    out = Path(out)
+    records = run_experiment(config, out, workers=workers, ray_address=ray_address, progress=progress)
+    summary = summarise(records)
+    table = format_table(summary, threads=config.threads)
+    report.write_csv(records, out / "episodes.csv", columns=CSV_COLUMNS)
+    report.write_summary(summary, table, out, config.to_dict())
+    if pictures:
+        report.plot_counts(records, "targets_reached", "targets reached (of 9)", out / "targets.png")
+        traced = {r["method"]: r for r in records if r["seed"] == config.seed and "trace" in r}
+        if traced:
+            report.plot_nearest_distance(traced, out / "nearest_distance.png")
+        scene_picture(config, out, out / "scene_level_set.png")
+        shown = next((m for m in config.methods if m.startswith("redsdf")), config.methods[0])
+        _, frames = traced_episode(config, out, shown, config.seed, frames=6)
+        report.episode_strip(frames, out / "episode_strip.png", f"{shown}, seed {config.seed}")
+    return table
+
+
+CSV_COLUMNS = ("method", "seed", "clip", "collision", "targets_reached", "success", "smoothness", "steps",
+               "distance_ms", "step_ms", "faults")
+
+
+def scene_picture(config: HriExperimentConfig, out: Path, path: Path, time_s: float = 6.0,
+                  level: float = 0.10) -> None:
+    """The scene at ``time_s`` of the first episode's clip with the ``level`` set of the person's field as a red
+    point cloud (paper Fig. 3b)."""
+    from redsdf.envs.bullet import project
+    from redsdf.experiments import report
+    from redsdf.pictures import level_set_points
+
+    files = prepare_clips(config, out, 1, False)
+    setup = json.dumps({**json.loads(_setup(config, files)), "first_seed": config.seed}, sort_keys=True)
+    env, controllers = _scene(setup)
+    _, clip = episode_clip(setup, config.seed, config.seed)
+    env.reset(config.seed, clip)
+    env.time_s = time_s
+    q_human, root = env._pose_human()
+    field = controllers.human_field("redsdf")
+    radius = float(getattr(field, "radius", None) or field.metadata["body"]["radius"])
+    local = level_set_points(field, field.centre, radius, q_human, level=level, count=12000)
+    world = local @ root[:3, :3].T + root[:3, 3]
+    image, camera = env.robot.render(**SCENE_CAMERA)
+    pixels, depth = project(camera, world)
+    report.episode_strip([(time_s, image, pixels)], path, f"the person's {100 * level:.0f} cm level set "
+                         f"({config.human_model}), t = {time_s:.1f} s", colour="tab:red", size=1)

@@ -1,0 +1,83 @@
+"""Episodes of every method on the same seeds, on local cores or Ray, appended to a log as they finish so that an
+interrupted experiment resumes; shared by the whole-body and the shared-workspace experiments."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from redsdf.parallel import map_unordered
+
+EPISODES_FILE = "episodes.jsonl"
+
+
+def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: str | os.PathLike,
+                 workers: int | None = None, ray_address: str | None = None, progress: bool = True) -> list[dict]:
+    """``episode(setup, method, seed, trace)`` for every method and seed not yet in out/episodes.jsonl.
+
+    ``episode`` must be a module-level function, pure in its arguments (but for timings), returning a JSON-able
+    record with "method" and "seed". Each finished episode is appended at once, so an interrupted run continues
+    with the episodes it had not finished, repeating and losing none. A folder holding another set-up is refused.
+    The first seed's episodes keep their per-step trace (``trace=True``). Returns all records, in (seed, method)
+    order.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    methods = list(methods)
+    check_setup(out, setup)
+    done = read_records(out / EPISODES_FILE)
+    wanted = [(m, s) for s in seeds for m in methods]
+    pending = [(setup, m, s, s == seeds[0]) for m, s in wanted if (m, s) not in done]
+    bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
+               disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    with open(out / EPISODES_FILE, "a") as log:
+        for record in map_unordered(episode, pending, workers=workers or os.cpu_count() or 1,
+                                    ray_address=ray_address):
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+            done[(record["method"], record["seed"])] = record
+            bar.update(1)
+    bar.close()
+    return [done[key] for key in sorted(wanted, key=lambda k: (k[1], methods.index(k[0])))]
+
+
+def check_setup(out: Path, setup: str) -> None:
+    """Keep the set-up (a JSON string) in out/setup.json; InputError if the folder holds another one."""
+    from redsdf.atomic import write_text
+    from redsdf.errors import InputError
+
+    path = out / "setup.json"
+    if path.exists():
+        if json.loads(path.read_text()) != json.loads(setup):
+            raise InputError(f"{out} holds episodes of another set-up (see {path}); use a new --out")
+    else:
+        write_text(path, json.dumps(json.loads(setup), indent=1))
+
+
+def read_records(path: Path) -> dict[tuple[str, int], dict]:
+    """Finished episodes by (method, seed); a last line cut short by an interrupt is ignored (and rerun)."""
+    records = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            records[(record["method"], record["seed"])] = record
+    return records
+
+
+def mean_ci(values) -> tuple[float, float]:
+    """Mean and half-width of its 95 % confidence interval (normal approximation); nan for no values."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 0:
+        return float("nan"), float("nan")
+    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
+    return float(values.mean()), float(half)
