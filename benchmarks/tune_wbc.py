@@ -13,7 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from redsdf.experiments.wbc import WholeBodyExperimentConfig, choose_presets, format_table, run_experiment, summarise
+from redsdf.experiments.runner import choose_presets
+from redsdf.experiments.wbc import WholeBodyExperimentConfig, format_table, run_experiment, summarise
 
 GRID = {"redsdf": [(k, v) for k in (0.05, 0.08, 0.12, 0.2) for v in (0.4, 0.8, 2.0)],
         "spheres": [(k, v) for k in (0.05, 0.1, 0.2) for v in (1.0, 2.0, 4.0)]}

@@ -54,6 +54,27 @@ def test_composed_exact_distances_are_the_exact_distance(two_link):
         assert_close(g[away], g_exact[away], 1e-3, "gradient turned back into the base frame")
 
 
+def test_a_cutoff_answers_far_points_by_a_bound_beyond_it(two_link):
+    """Within the cutoff the answer is the composition's; beyond, a value still past the cutoff, with a unit
+    gradient; per point and one q agree."""
+    field = LinkField.from_body(two_link, config=NO_BLEND)
+    q = sample_configurations(two_link, 1, seed=2)[0][0]
+    x = _points_around(two_link, q, spread=0.4)
+    d, g = field.distance(x, q)
+    cutoff = 0.1
+    d_cut, g_cut = field.distance(x, q, cutoff=cutoff)
+    near = d < cutoff - 1e-6
+    assert near.any() and (~near).any()
+    assert_close(d_cut[near], d[near], 2e-6, "within the cutoff")
+    assert (d_cut[~near] >= cutoff - 1e-6).all()
+    assert (d_cut[~near] < d[~near] - 1e-3).any(), "some far points are answered by their sphere alone"
+    assert_close(np.linalg.norm(g_cut, axis=1), np.ones(len(x)), 1e-4, "unit gradients")
+    rows, _ = field.distance(x, np.tile(q, (len(x), 1)), cutoff=cutoff)
+    assert_close(rows, d_cut, 1e-6, "per-point q")
+    mirrored, _ = MirroredField(field).distance(x * [1, -1, 1], q, cutoff=cutoff)
+    assert_close(mirrored, d_cut, 1e-6, "through the mirror")
+
+
 def test_per_point_configurations_match_one_at_a_time(two_link):
     field = LinkField.from_body(two_link, config=NO_BLEND)
     q = sample_configurations(two_link, 2, seed=4)[0]

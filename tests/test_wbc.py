@@ -8,8 +8,8 @@ import pytest
 from redsdf.cli import main
 from redsdf.envs.wbc import HANDS, JOINTS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import METHODS, parse_method
-from redsdf.experiments.wbc import (WholeBodyExperimentConfig, _setup, choose_presets, run_episode, run_experiment,
-                                    summarise)
+from redsdf.experiments.runner import choose_presets
+from redsdf.experiments.wbc import WholeBodyExperimentConfig, _setup, run_episode, run_experiment, summarise
 
 TIMINGS = ("distance_ms", "step_ms")
 

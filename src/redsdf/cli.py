@@ -373,6 +373,21 @@ def cmd_wbc(args) -> None:
     print(f"episodes, table and pictures in {args.out}")
 
 
+def cmd_hri(args) -> None:
+    from redsdf.envs.hri import SharedWorkspaceConfig
+    from redsdf.experiments.hri import HriExperimentConfig, run_and_report
+
+    methods = tuple(m for group in args.methods for m in group.split(",") if m)
+    config = HriExperimentConfig(episodes=args.episodes, seed=args.seed, self_model=args.self_model,
+                                 human_model=args.human_model, clips=args.clips,
+                                 task=SharedWorkspaceConfig(episode_s=args.episode_seconds),
+                                 **({"methods": methods} if methods else {}))
+    table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
+                           pictures=not args.no_pictures)
+    print(table, end="")
+    print(f"episodes, table and pictures in {args.out}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="redsdf", description="Regularized deep signed distance fields (ReDSDF).")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -501,6 +516,27 @@ def build_parser() -> argparse.ArgumentParser:
     wb.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
     wb.add_argument("--quiet", action="store_true", help="no progress bar")
     wb.set_defaults(run=cmd_wbc)
+
+    from redsdf.experiments.hri import METHODS as HRI_METHODS
+
+    hr = commands.add_parser("hri", help="the shared workspace: TIAGo++ reaches 9 targets beside a person doing "
+                             "pick-and-place, every method on the same targets and clips, the paper's Table I (bottom)")
+    hr.add_argument("--episodes", type=int, default=1000, help="episodes per method (paper: 1000)")
+    hr.add_argument("--methods", nargs="+", default=[], help=f"of: {', '.join(HRI_METHODS)}, or DISTANCE:KAPPA:V_BAR "
+                    "(default: the paper's five)")
+    hr.add_argument("--out", required=True, help="folder for episodes, clips, table and pictures (an interrupted run "
+                    "there resumes)")
+    hr.add_argument("--clips", metavar="DIR", help="replay your own clips (redsdf clip files, the default human's "
+                    "joints) instead of generating one per episode; episode k plays clip k mod their number")
+    hr.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")
+    hr.add_argument("--self-model", default="tiago-self-links", help="the TIAGo++ self-collision model")
+    hr.add_argument("--human-model", default="human-motion-links", help="the person's field of the redsdf methods")
+    hr.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
+    hr.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    hr.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
+    hr.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
+    hr.add_argument("--quiet", action="store_true", help="no progress bar")
+    hr.set_defaults(run=cmd_hri)
 
     ft = commands.add_parser("fit", help="data, training, evaluation and pictures in one go",
                              usage="redsdf fit MESH --out MODEL [options] | redsdf fit urdf URDF_OR_NAME --out MODEL "

@@ -240,19 +240,21 @@ class Controller:
         q32 = torch.from_numpy(q.astype(np.float32))
         for obstacle, q_map, clearance in zip(self.obstacles, self._field_q, self._clearance):
             x = points[obstacle.points][0].float()
+            repulsion = obstacle.repulsion or self.repulsion
+            # beyond kappa nothing pushes: a field may answer there by a cheaper bound (Field.distance's cutoff)
+            cutoff = repulsion.kappa + (0.0 if clearance is None else float(clearance.max()))
             if obstacle.moving:
-                distance, gradient = self._moving_distance(obstacle, x, observed)
+                distance, gradient = self._moving_distance(obstacle, x, observed, cutoff)
             else:
                 template, fed, index = q_map
                 field_q = torch.from_numpy(template.copy())
                 field_q[fed] = q32[index]
-                distance, gradient = obstacle.field.distance(x, field_q)
+                distance, gradient = obstacle.field.distance(x, field_q, cutoff=cutoff)
             if clearance is not None:
                 distance = distance - clearance
             if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
                 raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
             nearest = min(nearest, float(distance.min())) if len(distance) else nearest
-            repulsion = obstacle.repulsion or self.repulsion
             pushes.setdefault(obstacle.points, []).append(repulsive_velocity(distance, gradient, repulsion))
         distance_ms = (time.perf_counter() - query_start) * 1e3
         for group, velocities in pushes.items():
@@ -266,12 +268,13 @@ class Controller:
         return ControlStep(qdot, distance_ms=distance_ms, min_distance=nearest, scale=scale)
 
     @staticmethod
-    def _moving_distance(obstacle: Obstacle, x: torch.Tensor, observed: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    def _moving_distance(obstacle: Obstacle, x: torch.Tensor, observed: dict, cutoff: float
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
         """Distance (P,) and gradient (P, 3), base frame, of points x (P, 3) to a moving obstacle as observed."""
         if obstacle.name not in observed:
             raise ValueError(f"moving obstacle '{obstacle.name}' was not observed this step")
         field_q, pose = observed[obstacle.name]
         pose = torch.as_tensor(np.asarray(pose, dtype=np.float64), dtype=torch.float32)
         rotation, translation = pose[:3, :3], pose[:3, 3]
-        distance, gradient = obstacle.field.distance((x - translation) @ rotation, np.asarray(field_q))
+        distance, gradient = obstacle.field.distance((x - translation) @ rotation, np.asarray(field_q), cutoff=cutoff)
         return distance, gradient @ rotation.T

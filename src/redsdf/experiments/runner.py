@@ -81,3 +81,26 @@ def mean_ci(values) -> tuple[float, float]:
         return float("nan"), float("nan")
     half = 1.96 * values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
     return float(values.mean()), float(half)
+
+
+def choose_presets(summary: dict[str, dict], score: str = "success_rate") -> dict[str, dict[str, str]]:
+    """From tuning runs of ``distance:kappa:v_bar`` methods, per distance model: ``task``, the setting with the
+    highest ``score`` (a summary key; fewer collisions break ties), and ``cautious``, among the settings that
+    repel at least as strongly (kappa and v_bar both at least the task's, one of them more), the best scoring of
+    those with the fewest collisions."""
+
+    def value(s: dict) -> float:
+        v = s[score]
+        return v[0] if isinstance(v, (tuple, list)) else v
+
+    chosen: dict[str, dict[str, str]] = {}
+    for distance in dict.fromkeys(m.split(":")[0] for m in summary if ":" in m):
+        mine = {m: s for m, s in summary.items() if m.split(":")[0] == distance}
+        task = max(mine, key=lambda m: (value(mine[m]), -mine[m]["collisions"]))
+        strength = {m: tuple(float(v) for v in m.split(":")[1:]) for m in mine}
+        stronger = [m for m in mine if m != task and all(a >= b for a, b in zip(strength[m], strength[task]))]
+        stronger = stronger or [task]
+        fewest = min(mine[m]["collisions"] for m in stronger)
+        cautious = max((m for m in stronger if mine[m]["collisions"] == fewest), key=lambda m: value(mine[m]))
+        chosen[distance] = {"task": task, "cautious": cautious}
+    return chosen

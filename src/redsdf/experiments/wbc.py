@@ -201,24 +201,6 @@ def traced_episode(config: WholeBodyExperimentConfig, method: str, seed: int, fr
     return record, pictures
 
 
-def choose_presets(summary: dict[str, dict]) -> dict[str, dict[str, str]]:
-    """From tuning runs of ``distance:kappa:v_bar`` methods, per distance model: ``task``, the setting with the
-    highest success rate (fewer collisions break ties), and ``cautious``, among the settings that repel at least
-    as strongly (kappa and v_bar both at least the task's, one of them more), the most successful of those with
-    the fewest collisions."""
-    chosen: dict[str, dict[str, str]] = {}
-    for distance in dict.fromkeys(m.split(":")[0] for m in summary if ":" in m):
-        mine = {m: s for m, s in summary.items() if m.split(":")[0] == distance}
-        task = max(mine, key=lambda m: (mine[m]["success_rate"], -mine[m]["collisions"]))
-        strength = {m: tuple(float(v) for v in m.split(":")[1:]) for m in mine}
-        stronger = [m for m in mine if m != task and all(a >= b for a, b in zip(strength[m], strength[task]))]
-        stronger = stronger or [task]
-        fewest = min(mine[m]["collisions"] for m in stronger)
-        cautious = max((m for m in stronger if mine[m]["collisions"] == fewest), key=lambda m: mine[m]["success_rate"])
-        chosen[distance] = {"task": task, "cautious": cautious}
-    return chosen
-
-
 def run_and_report(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
                    ray_address: str | None = None, progress: bool = True, pictures: bool = True) -> str:
     """The experiment and everything it leaves in ``out``: episodes.jsonl and .csv, summary.json, table.md and,

@@ -64,7 +64,7 @@ class Field(ABC):
     def dof(self) -> int:
         return len(self.joint_names)
 
-    def distance(self, x, q=None, conservative: bool = False):
+    def distance(self, x, q=None, conservative: bool = False, cutoff: float | None = None):
         """Signed distance and its gradient with respect to x.
 
         Args:
@@ -73,12 +73,16 @@ class Field(ABC):
                (N, dof) one per point, or None for a static body.
             conservative: subtract ``safety_margin`` metres, so that the answer is at most the true distance
                for all but the share of points the margin was measured to leave out.
+            cutoff: metres; where the field is certainly farther than this, a field may answer with a cheaper
+               value that is itself at least ``cutoff`` (a bounding sphere's distance): a controller that ignores
+               everything beyond its kappa loses nothing. Nearer than the cutoff the answer is unchanged. None:
+               the field's answer everywhere.
         Returns:
             distance (N,) metres, positive outside, and gradient (N, 3), as numpy arrays when x is numpy,
             torch tensors (on x's device) when x is a tensor.
         """
         x_t, q_t, as_torch = self._prepare(x, q)
-        distance, gradient = self._query(x_t, q_t)
+        distance, gradient = self._query(x_t, q_t) if cutoff is None else self._query_within(x_t, q_t, cutoff)
         if conservative and self.safety_margin:
             distance = distance - self.safety_margin
         if as_torch:
@@ -129,6 +133,10 @@ class Field(ABC):
     def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """(N,) distance; override where skipping the gradient is cheaper."""
         return self._query(x, q)[0]
+
+    def _query_within(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``distance(..., cutoff=...)``: override where an answer beyond the cutoff can be cheaper."""
+        return self._query(x, q)
 
     @abstractmethod
     def _query(self, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -222,3 +230,7 @@ class MirroredField(Field):
 
     def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         return self.field._query_distance(x * self._flip.to(x.device), q)
+
+    def _query_within(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
+        distance, gradient = self.field._query_within(x * self._flip.to(x.device), q, cutoff)
+        return distance, gradient * self._flip.to(x.device)

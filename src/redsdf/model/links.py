@@ -121,6 +121,13 @@ class LinkField(Field):
     def _query_distance(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         return self._compose(x, q, gradient=False)[0]
 
+    def _query_within(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Points whose every group's bounding sphere lies ``cutoff`` or more away get the nearest sphere's
+        distance and direction, and ask no network; groups whose sphere lies beyond both the cutoff and the
+        first answer are not asked either (that answer, at least the cutoff, then stands)."""
+        distance, gradient, _ = self._compose(x, q, gradient=True, cutoff=cutoff)
+        return distance, gradient
+
     def distance_with_q_gradient(self, x, q):
         """Distance (N,), gradient in x (N, 3) and gradient in q (N, dof) for one configuration q (dof,).
 
@@ -138,7 +145,7 @@ class LinkField(Field):
 
     # --- composition ----------------------------------------------------------------------------------------------
 
-    def _compose(self, x: torch.Tensor, q: torch.Tensor, gradient: bool):
+    def _compose(self, x: torch.Tensor, q: torch.Tensor, gradient: bool, cutoff: float = float("inf")):
         """Distance (N,), gradient (N, 3) in the base frame, and what the q-gradient needs."""
         x_root = (x - self._base_translation) @ self._base_rotation  # base frame -> chain root frame
         one_q = len(q) == 0 or torch.equal(q, q[:1].expand_as(q))
@@ -153,7 +160,11 @@ class LinkField(Field):
         s = torch.sigmoid(self.config.blend_sharpness * (reach / self.radius - self.config.blend_radii))
         distances = torch.full(local.shape[:2], torch.inf)
         gradients = torch.zeros(*local.shape[:2], 3) if gradient else None
-        for asked in self._candidates(local, s, distances):  # first the nearest sphere's group, then the rest
+        offsets = local - self._group_centres[:, None]  # (G, N, 3)
+        lower = offsets.norm(dim=2) - self._group_radii[:, None]  # no surface of a group is nearer than this
+        bound, bounding = lower.min(dim=0)
+        beyond = bound >= cutoff  # answered by the nearest sphere alone
+        for asked in self._candidates(lower, (s <= _FAR) & ~beyond, distances, cutoff):
             for k, group in enumerate(self.groups):
                 rows = torch.nonzero(asked[k]).squeeze(1)
                 if len(rows) == 0:
@@ -167,10 +178,17 @@ class LinkField(Field):
                 else:
                     gradients[k, rows] = (rotation[rows, k] @ g.unsqueeze(-1)).squeeze(-1)
         links, weights = self._minimum(distances, reach)
+        links = torch.where(beyond, bound, links)
         distance = (1 - s) * links + s * reach
         if not gradient:
             return distance, None, None
         link_gradient = (weights.unsqueeze(-1) * gradients).sum(dim=0)
+        if beyond.any():  # the nearest sphere's outward direction, turned into the root frame
+            rows = torch.nonzero(beyond).squeeze(1)
+            k = bounding[rows]
+            direction_local = offsets[k, rows] / (lower[k, rows] + self._group_radii[k]).clamp_min(1e-12)[:, None]
+            turn = rotation[0, k] if one_q else rotation[rows, k]
+            link_gradient[rows] = (turn @ direction_local.unsqueeze(-1)).squeeze(-1)
         direction = offset / reach.clamp_min(1e-12).unsqueeze(1)
         ds = (s * (1 - s) * self.config.blend_sharpness / self.radius).unsqueeze(1) * direction
         total = (1 - s).unsqueeze(1) * link_gradient + s.unsqueeze(1) * direction + (reach - links).unsqueeze(1) * ds
@@ -206,18 +224,16 @@ class LinkField(Field):
             d[beyond] = (1 - t) * d[beyond] + t * d_anchor
         return d, g
 
-    def _candidates(self, local: torch.Tensor, s: torch.Tensor, distances: torch.Tensor):
-        """(G, N) bool masks of the groups to ask, in two rounds (branch and bound): first, at each point, the group
-        whose bounding sphere comes nearest; then every other group whose sphere could still hold something
-        nearer than that answer (``distances``, filled in between). None past the blend. The spheres alone would
-        ask most groups at most points; the first answer is a far tighter bound than any sphere's far side."""
-        gap = (local - self._group_centres[:, None]).norm(dim=2)  # (G, N)
-        lower = gap - self._group_radii[:, None]  # no surface of the group is nearer than this
-        near = s <= _FAR
+    def _candidates(self, lower: torch.Tensor, near: torch.Tensor, distances: torch.Tensor, cutoff: float):
+        """(G, N) bool masks of the groups to ask, in two rounds (branch and bound): first, at each point to answer
+        (``near``), the group whose bounding sphere comes nearest (``lower``: each sphere's distance); then every
+        other group whose sphere could still hold something nearer than that answer (``distances``, filled in
+        between) and than the cutoff. The spheres alone would ask most groups at most points; the first answer is
+        a far tighter bound than any sphere's far side."""
         first = torch.zeros_like(lower, dtype=torch.bool).scatter_(0, lower.argmin(dim=0, keepdim=True), True)
         first &= near
         yield first
-        best = distances.min(dim=0).values
+        best = distances.min(dim=0).values.clamp(max=cutoff)
         # The smooth minimum weighs a group 10 k farther by exp(-10): keep those within its reach.
         yield (lower <= best + 10 * self.config.smooth) & ~first & near
 

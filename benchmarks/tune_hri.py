@@ -1,0 +1,38 @@
+"""Tune the shared-workspace presets (kappa, v_bar for the person) per distance model on seeds disjoint from the
+evaluation's.
+
+    python benchmarks/tune_hri.py --out runs/hri-tune [--episodes 8] [--seed 100000]
+
+Runs every (kappa, v_bar) of the grid below for the hands and redsdf distance models (and no avoidance) on the
+same seeded targets and generated clips, prints the table and the settings `choose_presets` picks: "task" the
+one reaching the most targets, "cautious" the one reaching the most among those, repelling at least as strongly,
+with the fewest collisions. Resumable: rerun the same command to finish.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from redsdf.experiments.hri import HriExperimentConfig, format_table, run_experiment, summarise
+from redsdf.experiments.runner import choose_presets
+
+GRID = [(k, v) for k in (0.1, 0.15, 0.25) for v in (1.5, 3.0)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=100_000)
+    parser.add_argument("--workers", type=int)
+    args = parser.parse_args()
+    methods = ("none",) + tuple(f"{d}:{k}:{v}" for d in ("hands", "redsdf") for k, v in GRID)
+    config = HriExperimentConfig(episodes=args.episodes, methods=methods, seed=args.seed)
+    summary = summarise(run_experiment(config, args.out, workers=args.workers))
+    print(format_table(summary))
+    print(json.dumps(choose_presets(summary, score="targets"), indent=1))
+
+
+if __name__ == "__main__":
+    main()
