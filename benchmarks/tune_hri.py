@@ -17,7 +17,7 @@ import json
 from redsdf.experiments.hri import HriExperimentConfig, format_table, run_experiment, summarise
 from redsdf.experiments.runner import choose_presets
 
-GRID = [(k, v) for k in (0.1, 0.15, 0.25) for v in (1.5, 3.0)]
+GRID = [(k, v) for k in (0.1, 0.15, 0.25, 0.35) for v in (1.5, 3.0)]
 
 
 def main() -> None:

@@ -41,3 +41,24 @@ def test_shipped_articulated_model_matches_its_report(name):
     # Six fresh configurations against the report's 200: within 50 % of its figures.
     assert report["near"]["mae_mm"] < 1.5 * recorded["near"]["mae_mm"], (report["near"], recorded["near"])
     assert report["far"]["relative_error"] < 1.5 * recorded["far"]["relative_error"] + 1e-3
+
+
+@pytest.mark.parametrize("name", ["human-motion-links", "human-motion"])
+def test_shipped_motion_model_matches_its_report(name):
+    """The human over motion poses, on poses of a clip no model saw (seed 3000000), within its accepted range."""
+    from redsdf.evaluate import evaluate_configurations
+    from redsdf.geometry.articulated import body_from_spec
+    from redsdf.motion import PickPlaceConfig, PickPlaceGenerator, clip_poses
+
+    if not (PRETRAINED / name / "model.json").exists():
+        pytest.skip(f"{name} is not shipped")
+    model = redsdf.load(name)
+    meta = json.loads((PRETRAINED / name / "model.json").read_text())
+    body = body_from_spec(meta["body"]["spec"])
+    clip = PickPlaceGenerator(PickPlaceConfig(duration_s=4.0)).clip(3_000_000)
+    configs = clip_poses([clip], 6, seed=0)
+    report = evaluate_configurations(model, body, configs, EvalConfig(near_points=6000, mid_points=1500,
+                                                                      far_points=1500, chamfer_resolution=0, seed=3,
+                                                                      beyond_points=0))
+    recorded = meta["evaluation"]
+    assert report["near"]["mae_mm"] < 1.5 * recorded["near"]["mae_mm"], (report["near"], recorded["near"])

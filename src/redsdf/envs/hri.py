@@ -33,11 +33,11 @@ class SharedWorkspaceConfig:
     table_half_extents: tuple[float, float, float] = (0.4, 0.4, 0.4)  # the top at 0.8 m (authors)
     targets: int = 9  # per episode, the next active once the current one is reached (IV-C)
     # Three boxes over the table (centre, half extents; metres) the targets are drawn from in turn, the way a
-    # pick-and-place would go: near the robot, in the middle, and in the person's half.
-    # Their bottoms lie 12 cm above the table top, which the gripper's fingers (5 to 10 cm below the grasping
-    # frame) then clear by more than the table field's reach.
-    target_boxes: tuple = (((0.55, -0.40, 1.00), (0.08, 0.08, 0.06)), ((0.70, -0.12, 1.04), (0.08, 0.08, 0.06)),
-                           ((0.85, -0.30, 0.98), (0.06, 0.10, 0.06)))
+    # pick-and-place would go: near the robot, then two where the person's hands work too (they reach 0.84 to
+    # 1.15 m in x). Their bottoms lie 13 cm or more above the table top, which the gripper's fingers (5 to 10 cm
+    # below the grasping frame) then clear by more than the table field's reach.
+    target_boxes: tuple = (((0.60, -0.40, 1.00), (0.07, 0.07, 0.05)), ((0.80, -0.15, 1.02), (0.06, 0.08, 0.05)),
+                           ((0.88, -0.36, 0.98), (0.04, 0.08, 0.05)))
     success_radius: float = 0.03  # metres (IV-B)
     success_steps: int = 30  # consecutive steps within the radius that reach a target (authors)
     start_torso: float = 0.3  # metres (authors)
