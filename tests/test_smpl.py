@@ -75,6 +75,31 @@ def test_data_human_with_smpl_files(smpl_dir, tmp_path, capsys):
     assert dataset.configs.shape == (2, 69) and dataset.body["kind"] == "smpl"
 
 
+def test_amass_clips_feed_the_smpl_body(smpl_dir, tmp_path, capsys):
+    """An AMASS-style file becomes a clip of the SMPL body, and its frames become the data's poses."""
+    from redsdf.dataset import Dataset
+    from redsdf.motion import read_clip
+
+    rng = np.random.default_rng(1)
+    (tmp_path / "amass").mkdir()
+    poses = np.zeros((12, 156))
+    poses[:, 3:72] = rng.uniform(-0.3, 0.3, size=(12, 69))
+    np.savez(tmp_path / "amass" / "walk.npz", poses=poses, trans=np.zeros((12, 3)), mocap_framerate=120.0)
+    code, out, err = run(capsys, "clips", "--amass", tmp_path / "amass", "--smpl", smpl_dir, "--every", "2",
+                         "--out", tmp_path / "clips")
+    assert code == 0, err
+    clip = read_clip(tmp_path / "clips" / "walk.npz")
+    assert clip.body == "smpl" and clip.fps == 60.0 and clip.q.shape == (6, 69)
+    code, out, err = run(capsys, "data", "human", "--smpl", smpl_dir, "--clips", tmp_path / "clips", "--out",
+                         tmp_path / "data", "--configs", "3", "--configs-per-shard", "2", "--points", "500",
+                         "--workers", "1")
+    assert code == 0, err
+    dataset = Dataset(tmp_path / "data")
+    assert dataset.body["kind"] == "smpl"
+    assert np.isin(dataset.configs.astype(np.float32), clip.q).all(axis=1).all()
+    assert dataset.body["spec"]["pose_range"] == pytest.approx(np.abs(dataset.configs).max() + 0.1, abs=1e-5)
+
+
 def test_missing_smpl_files_say_where_to_get_them(tmp_path, capsys):
     code, _, err = run(capsys, "data", "human", "--smpl", tmp_path, "--out", tmp_path / "data", "--configs", "2")
     assert_one_line_error(code, err, "SMPL_NEUTRAL.pkl", "licence")

@@ -138,14 +138,13 @@ def cmd_data_urdf(args, human: bool = False) -> None:
 
 def _clip_poses(args, body, config):
     """The data's poses drawn from the frames of the clips in ``args.clips``, kept in the dataset folder
-    (poses.npy), and the body narrowed to their range (BodySpec.limits) so the model refuses poses far outside."""
+    (poses.npy), and the body's configuration space narrowed to their range so the model refuses poses far
+    outside: per joint for a URDF body (BodySpec.limits), one symmetric range for a SMPL body (its pose_range)."""
     import numpy as np
 
     from redsdf.atomic import atomic_path
     from redsdf.motion import clip_poses, pose_limits, read_clips
 
-    if not hasattr(body, "spec") or not hasattr(body.spec, "limits"):
-        raise RedsdfError("--clips narrows a URDF body's joint limits; for SMPL give --pose-range instead")
     clips = [c.for_body(body.joint_names) for _, c in read_clips(args.clips)]
     path = Path(args.out) / "poses.npy"
     if not path.is_file():
@@ -153,7 +152,12 @@ def _clip_poses(args, body, config):
             with open(tmp, "wb") as handle:
                 np.save(handle, clip_poses(clips, config.configs, seed=config.seed))
     poses = np.load(path)
-    body = _articulated_body(args, "human", limits=pose_limits(poses, body.joint_names, args.pose_margin))
+    if getattr(body.spec, "kind", "") == "smpl":
+        from redsdf.geometry.smpl import SmplBody
+
+        body = SmplBody(replace(body.spec, pose_range=float(np.abs(poses).max()) + args.pose_margin))
+    else:
+        body = _articulated_body(args, "human", limits=pose_limits(poses, body.joint_names, args.pose_margin))
     return body, replace(config, poses=str(path.resolve()))
 
 
