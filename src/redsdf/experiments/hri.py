@@ -30,11 +30,13 @@ from redsdf.motion.clip import Clip, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
 # (kappa m, v_bar m/s) for the person, per distance model and preset. The authors' HRI code used (0.15, 1.5) for
-# the person and (0.05, 1.5) for the table (field notes). Chosen by benchmarks/tune_hri.py on seeds from 100000
-# up (the evaluation uses 0 up): see docs/hri_tuning.md.
+# the person and (0.05, 1.5) for the table (field notes). Chosen by benchmarks/tune_hri.py on 6 episodes from
+# seed 100000 (the evaluation uses 0 up) with `choose_presets(score="targets")`: "task" the setting reaching the
+# most targets, "cautious" the best of the fewest collisions among those repelling at least as strongly; the
+# table is docs/hri_tuning.md.
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
-    "hands": {"task": RepulsionConfig(kappa=0.15, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.3, v_bar=2.0)},
-    "redsdf": {"task": RepulsionConfig(kappa=0.15, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.3, v_bar=2.0)},
+    "hands": {"task": RepulsionConfig(kappa=0.25, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.25, v_bar=3.0)},
+    "redsdf": {"task": RepulsionConfig(kappa=0.25, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.35, v_bar=1.5)},
 }
 TABLE_REPULSION = RepulsionConfig(kappa=0.05, v_bar=1.5)  # the authors' table field
 SELF_REPULSION = RepulsionConfig(kappa=0.05, v_bar=2.0)  # whole-body control's task preset (methods.PRESETS)

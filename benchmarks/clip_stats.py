@@ -1,0 +1,56 @@
+"""What a folder of clips holds: length, joint speeds and accelerations, self-collision, where the hands go.
+
+    python benchmarks/clip_stats.py runs/heldout-clips [--every 10]
+
+Speeds and accelerations are finite differences at the clip's rate; self-collision is checked on every
+``--every``-th frame of every clip (``ArticulatedBody.in_collision``); the hands' grasp points are reported in
+the world (the scene's frame: the table's far edge at x = 1.2 m, its top at 0.8 m).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from redsdf.geometry.articulated import load_articulated
+from redsdf.motion import read_clips
+from redsdf.motion.pick_place import PickPlaceGenerator
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder")
+    parser.add_argument("--every", type=int, default=10)
+    args = parser.parse_args()
+    body = load_articulated("human")
+    generator = PickPlaceGenerator(body=body)
+    clips = read_clips(args.folder)
+    speeds, accelerations, checked, colliding, outside, hands = [], [], 0, 0, 0, []
+    for _, clip in clips:
+        q = clip.q.astype(np.float64)
+        speed = np.diff(q, axis=0) * clip.fps
+        speeds.append(np.abs(speed).max(axis=1))
+        accelerations.append(np.abs(np.diff(speed, axis=0) * clip.fps).max(axis=1))
+        outside += int(((q < body.limits[:, 0] - 1e-6) | (q > body.limits[:, 1] + 1e-6)).any(axis=1).sum())
+        for frame in q[:: args.every]:
+            checked += 1
+            colliding += bool(body.in_collision(frame))
+        root = clip.root[0].astype(np.float64)
+        hands.append(np.array([[generator._hand(f, side, root) for side in ("left", "right")] for f in q[::3]]))
+    speeds, accelerations, hands = np.concatenate(speeds), np.concatenate(accelerations), np.concatenate(hands)
+    frames = sum(c.frames for _, c in clips)
+    print(f"{len(clips)} clips, {frames} frames, {frames / clips[0][1].fps:.0f} s")
+    print(f"largest joint speed per frame: median {np.median(speeds):.2f}, p99 {np.percentile(speeds, 99):.2f}, "
+          f"max {speeds.max():.2f} rad/s")
+    print(f"largest joint acceleration per frame: p99 {np.percentile(accelerations, 99):.1f}, "
+          f"max {accelerations.max():.1f} rad/s^2")
+    print(f"frames outside the joint limits: {outside}; self-colliding frames: {colliding} of {checked} checked")
+    over = hands[..., 0] < 1.2
+    print(f"a hand over the table in {100 * over.any(axis=1).mean():.1f} % of the time; hands' x over the table: "
+          f"min {hands[..., 0][over].min():.2f}, median {np.median(hands[..., 0][over]):.2f} m; their height over "
+          f"the table: min {hands[..., 2][over].min():.2f} m")
+
+
+if __name__ == "__main__":
+    main()
