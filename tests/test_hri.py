@@ -93,7 +93,7 @@ def test_episodes_run_and_record(clip_file):
 
     config = HriExperimentConfig(episodes=1, methods=("none", "hands-task", "redsdf-cautious"),
                                  task=SharedWorkspaceConfig(episode_s=2.0))
-    setup = json.dumps({**json.loads(_setup(config, [str(clip_file)])), "first_seed": 0}, sort_keys=True)
+    setup = _setup(config, {"files": [str(clip_file)]})
     records = [run_episode(setup, method, 0, trace=(method == "none")) for method in config.methods]
     for record in records:
         assert record["steps"] == 120 or record["collision"]

@@ -160,18 +160,26 @@ def _controller(setup: str, method: str) -> Controller:
     return _scene(setup)[1].controller(method)
 
 
-def _setup(config: HriExperimentConfig, clip_files: list[str]) -> str:
+def _setup(config: HriExperimentConfig, clips: dict) -> str:
+    """The set-up every episode of an experiment shares, as a JSON string: the task, the points, the models and
+    where the clips come from (``prepare_clips``), but not the number of episodes, so a run can grow."""
     values = config.to_dict()
-    kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "threads")}
-    return json.dumps({**kept, "clips": clip_files}, sort_keys=True)
+    kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "threads", "seed")}
+    return json.dumps({**kept, "clips": clips}, sort_keys=True)
 
 
-def episode_clip(setup: str, seed: int, first_seed: int = 0) -> tuple[str, Clip]:
+def episode_clip(setup: str, seed: int) -> tuple[str, Clip]:
     """The clip file name and clip an episode of ``seed`` plays: its own generated clip, or the user's clip
-    (seed - first) mod their number."""
-    files = json.loads(setup)["clips"]
-    path = files[(seed - first_seed) % len(files)]
-    return Path(path).stem, read_clip(path)
+    number (seed - first seed) mod their count."""
+    values = json.loads(setup)
+    clips = values["clips"]
+    if "files" in clips:
+        path = Path(clips["files"][(seed - values["seed"]) % len(clips["files"])])
+    else:
+        from redsdf.motion.pick_place import clip_file
+
+        path = clip_file(clips["generated"], seed)
+    return path.stem, read_clip(path)
 
 
 def run_episode(setup: str, method: str, seed: int, trace: bool = False, observer=None) -> dict:
@@ -180,8 +188,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     env, _ = _scene(setup)
     controller = _controller(setup, method)
     c = env.config
-    first = json.loads(setup).get("first_seed", 0)
-    clip_name, clip = episode_clip(setup, seed, first)
+    clip_name, clip = episode_clip(setup, seed)
     q, targets, human = env.reset(seed, clip)
     controller.reset()
     active, held, steps, collision, faults = 0, 0, 0, None, []
@@ -227,17 +234,17 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     return record
 
 
-def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress: bool) -> list[str]:
-    """The clip files the episodes play: the user's (``config.clips``), or one generated per episode seed in
-    out/clips (made once, kept)."""
+def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress: bool) -> dict:
+    """Where the episodes' clips come from: the user's files (``config.clips``, {"files": [...]}), or one
+    generated per episode seed in out/clips ({"generated": folder}; made once, kept)."""
     if config.clips:
-        return [str((Path(config.clips) / f"{name}.npz").resolve()) for name, _ in read_clips(config.clips)]
+        return {"files": [str((Path(config.clips) / f"{name}.npz").resolve()) for name, _ in read_clips(config.clips)]}
     from redsdf.motion.pick_place import PickPlaceConfig, write_clips
 
     seeds = list(range(config.seed, config.seed + config.episodes))
-    paths = write_clips(out / "clips", seeds, PickPlaceConfig(duration_s=config.task.episode_s + 2.0),
-                        workers=workers, progress=progress)
-    return [str(p.resolve()) for p in paths]
+    write_clips(out / "clips", seeds, PickPlaceConfig(duration_s=config.task.episode_s + 2.0), workers=workers,
+                progress=progress)
+    return {"generated": str((out / "clips").resolve())}
 
 
 def run_experiment(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
@@ -245,8 +252,7 @@ def run_experiment(config: HriExperimentConfig, out: str | os.PathLike, workers:
     """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds."""
     out = Path(out)
     workers = workers or os.cpu_count() or 1
-    files = prepare_clips(config, out, workers, progress)
-    setup = json.dumps({**json.loads(_setup(config, files)), "first_seed": config.seed}, sort_keys=True)
+    setup = _setup(config, prepare_clips(config, out, workers, progress))
     seeds = list(range(config.seed, config.seed + config.episodes))
     return run_episodes(run_episode, setup, config.methods, seeds, out, workers, ray_address, progress)
 
@@ -303,8 +309,7 @@ def traced_episode(config: HriExperimentConfig, out: Path, method: str, seed: in
     (time s, RGB image, the arm's points of interest in pixels), the 9 targets drawn as green balls."""
     from redsdf.envs.bullet import project
 
-    files = prepare_clips(config, out, 1, False)
-    setup = json.dumps({**json.loads(_setup(config, files)), "first_seed": config.seed}, sort_keys=True)
+    setup = _setup(config, prepare_clips(config, out, 1, False))
     env, controllers = _scene(setup)
     every = max(1, int(round(every_s * env.config.control_hz)))
     pictures = []
@@ -369,10 +374,9 @@ def scene_picture(config: HriExperimentConfig, out: Path, path: Path, time_s: fl
     from redsdf.experiments import report
     from redsdf.pictures import level_set_points
 
-    files = prepare_clips(config, out, 1, False)
-    setup = json.dumps({**json.loads(_setup(config, files)), "first_seed": config.seed}, sort_keys=True)
+    setup = _setup(config, prepare_clips(config, out, 1, False))
     env, controllers = _scene(setup)
-    _, clip = episode_clip(setup, config.seed, config.seed)
+    _, clip = episode_clip(setup, config.seed)
     env.reset(config.seed, clip)
     env.time_s = time_s
     q_human, root = env._pose_human()
