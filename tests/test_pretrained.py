@@ -50,8 +50,6 @@ def test_shipped_motion_model_matches_its_report(name):
     from redsdf.geometry.articulated import body_from_spec
     from redsdf.motion import PickPlaceConfig, PickPlaceGenerator, clip_poses
 
-    if not (PRETRAINED / name / "model.json").exists():
-        pytest.skip(f"{name} is not shipped")
     model = redsdf.load(name)
     meta = json.loads((PRETRAINED / name / "model.json").read_text())
     body = body_from_spec(meta["body"]["spec"])

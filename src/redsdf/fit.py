@@ -151,9 +151,10 @@ def record_evaluation(model: LearnedField, out: Path, report: dict) -> None:
             summary[key] = report[key]
     extra = {"evaluation": summary}
     if report.get("safety_margin", {}).get("metres") is not None:
-        held_out = "held-out configurations" if "configurations" in report else "fresh query points"
-        extra["safety_margin"] = {**report["safety_margin"], "measured_on": f"{report['all']['points']} {held_out} "
-                                  f"(redsdf.evaluate.safety_margin, seed {report['config']['seed']})"}
+        over = f" over {report['configurations']['count']} held-out configurations" if "configurations" in report \
+            else ""
+        extra["safety_margin"] = {**report["safety_margin"], "measured_on": f"{report['all']['points']} fresh query "
+                                  f"points{over} (redsdf.evaluate.safety_margin, seed {report['config']['seed']})"}
     checkpoint.save(model, out, extra=extra)
 
 
