@@ -47,9 +47,13 @@ def main() -> None:
           f"max {accelerations.max():.1f} rad/s^2")
     print(f"frames outside the joint limits: {outside}; self-colliding frames: {colliding} of {checked} checked")
     over = hands[..., 0] < 1.2
+    inside = hands[..., 0] < 1.15  # more than 5 cm in from the far edge
+    dips = over & (hands[..., 2] < 0.8)
     print(f"a hand over the table in {100 * over.any(axis=1).mean():.1f} % of the time; hands' x over the table: "
-          f"min {hands[..., 0][over].min():.2f}, median {np.median(hands[..., 0][over]):.2f} m; their height over "
-          f"the table: min {hands[..., 2][over].min():.2f} m")
+          f"min {hands[..., 0][over].min():.2f}, median {np.median(hands[..., 0][over]):.2f} m; lowest hand more "
+          f"than 5 cm in from the far edge: {hands[..., 2][inside].min():.3f} m (the top: 0.8 m); a hand below the "
+          f"top within the table's outline in {100 * dips.any(axis=1).mean():.1f} % of the time, at most "
+          f"{1.2 - hands[..., 0][dips].min() if dips.any() else 0:.3f} m in from the edge")
 
 
 if __name__ == "__main__":

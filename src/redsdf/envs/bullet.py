@@ -220,7 +220,9 @@ class BulletRobot:
     def step(self, q_target: np.ndarray, qdot: np.ndarray | None = None) -> None:
         """Drive the controlled joints towards q_target (dof,) for one control period; with ``qdot`` (dof,) the
         motors also track that velocity. Position targets alone move the joints at about a third of
-        (q_target - q) / dt here (pybullet's position gain, 0.1 per physics step, over 4 steps)."""
+        (q_target - q) / dt here (pybullet's position gain, 0.1 per physics step, over 4 steps); with the
+        velocity too, at 1.2 times it (the position term adds to the velocity term; pybullet's velocity control
+        would follow it exactly). Measured by ``benchmarks/bench_tracking.py``."""
         velocities = {} if qdot is None else {"targetVelocities": [float(v) for v in qdot]}
         self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.POSITION_CONTROL,
                    targetPositions=[float(v) for v in q_target], **velocities)
