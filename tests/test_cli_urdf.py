@@ -86,3 +86,33 @@ def test_learned_field_names_the_joint_outside_its_limits(ur5_model):
         model.distance(x, q)
     with pytest.raises(InputError, match="another body"):
         model.distance(x, np.zeros(8))  # the q of a TIAGo self-collision model
+
+
+def test_human_over_clip_poses_end_to_end(tmp_path, capsys):
+    """Clips, data from their frames (the body narrowed to their range), a tiny training, and the model evaluated
+    on poses of other clips; a pose outside the range is refused with the joint named."""
+    code, _, err = run(capsys, "clips", "--count", "1", "--seconds", "3", "--out", tmp_path / "train-clips",
+                       "--workers", "1", "--quiet")
+    assert code == 0, err
+    code, _, err = run(capsys, "clips", "--count", "1", "--seed", "2000000", "--seconds", "3", "--out",
+                       tmp_path / "held-out", "--workers", "1", "--quiet")
+    assert code == 0, err
+    code, out, err = run(capsys, "data", "human", "--clips", tmp_path / "train-clips", "--out", tmp_path / "data",
+                         "--pose-margin", "1.5", *TINY_DATA)
+    assert code == 0, err
+    dataset = Dataset(tmp_path / "data")
+    limits = dict(zip(dataset.joint_names, dataset.body["joint_limits"]))
+    assert limits["left_knee_Z"] == pytest.approx([0.0, 1.5])  # the legs stand still: 0 + the margin (URDF: 3.14)
+    assert dataset.meta["info"]["poses_sha256"]
+    code, _, err = run(capsys, "train", tmp_path / "data", "--out", tmp_path / "model", "--epochs", "1",
+                       "--steps-per-epoch", "5", "--batch-size", "256", "--quiet")
+    assert code == 0, err
+    code, out, err = run(capsys, "eval", tmp_path / "model", "--clips", tmp_path / "held-out", "--configs", "2",
+                         "--points", "600", "--no-chamfer", "--json", tmp_path / "e.json")
+    assert code == 0, err  # another person's poses, within the training clip's range widened by 1.5 rad
+    assert json.loads((tmp_path / "e.json").read_text())["configurations"]["count"] == 2
+    model = redsdf.load(tmp_path / "model")
+    outside = model.joint_limits[:, 1].copy()
+    outside[0] += 0.5
+    with pytest.raises(InputError, match=model.joint_names[0]):
+        model.distance(np.zeros((1, 3)), outside)
