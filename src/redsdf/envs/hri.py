@@ -125,12 +125,13 @@ class SharedWorkspaceEnv:
         self._clip_links = self.clip.root.astype(np.float64)[:, None] @ self.human_body.link_poses(self.clip.q)
         self.robot.reset(self.start_q, self.held)
         self.targets = self.sample_targets(seed)
-        self.time_s = self.config.human_start_s
-        human = self._pose_human()
+        human = self.pose_human(self.config.human_start_s)
         return self.robot.q(), self.targets, human
 
-    def _pose_human(self) -> tuple[np.ndarray, np.ndarray]:
-        frame = self.clip.frame_at(self.time_s)
+    def pose_human(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Put the person at the clip's frame for ``time_s`` seconds; returns its q (36,) and base pose (4, 4)."""
+        self.time_s = time_s
+        frame = self.clip.frame_at(time_s)
         self.human.place(self._clip_links[frame])
         return self.clip.q[frame].astype(np.float64), self.clip.root[frame].astype(np.float64)
 
@@ -143,8 +144,7 @@ class SharedWorkspaceEnv:
         self.robot.step(q_target, (q_target - q) / self.config.dt)
         contacts = {"human": self.robot.contacts_with(self.human.names),
                     "table": self.robot.contacts_with({self.table: "table"}), "self": self.robot.contacts()}
-        self.time_s += self.config.dt
-        human = self._pose_human()
+        human = self.pose_human(self.time_s + self.config.dt)
         return SharedStep(self.robot.q(), self.hand(), human, contacts)
 
     def hand(self) -> np.ndarray:

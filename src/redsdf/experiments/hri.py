@@ -378,13 +378,12 @@ def scene_picture(config: HriExperimentConfig, out: Path, path: Path, time_s: fl
     env, controllers = _scene(setup)
     _, clip = episode_clip(setup, config.seed)
     env.reset(config.seed, clip)
-    env.time_s = time_s
-    q_human, root = env._pose_human()
+    q_human, root = env.pose_human(time_s)
     field = controllers.human_field("redsdf")
     radius = float(getattr(field, "radius", None) or field.metadata["body"]["radius"])
     local = level_set_points(field, field.centre, radius, q_human, level=level, count=12000)
     world = local @ root[:3, :3].T + root[:3, 3]
     image, camera = env.robot.render(**SCENE_CAMERA)
-    pixels, depth = project(camera, world)
+    pixels, _ = project(camera, world)
     report.episode_strip([(time_s, image, pixels)], path, f"the person's {100 * level:.0f} cm level set "
-                         f"({config.human_model}), t = {time_s:.1f} s", colour="tab:red", size=1)
+                         f"({config.human_model})", colour="tab:red", size=1)
