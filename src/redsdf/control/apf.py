@@ -176,6 +176,10 @@ class Controller:
         self._field_q = [None if o.moving else self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
                            for o in self.obstacles]
+        # beyond kappa (plus a point's clearance) nothing pushes: a field may answer there by a cheaper value
+        # (Field.distance's cutoff)
+        self._cutoffs = [(o.repulsion or self.repulsion).kappa
+                         + (0.0 if o.clearance is None else float(np.max(o.clearance))) for o in self.obstacles]
 
     def _q_map(self, obstacle: Obstacle) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Template (field dof,), columns of the field fed from q, and the q indices feeding them."""
@@ -238,11 +242,9 @@ class Controller:
         pushes: dict[str, list[torch.Tensor]] = {}
         nearest = float("inf")
         q32 = torch.from_numpy(q.astype(np.float32))
-        for obstacle, q_map, clearance in zip(self.obstacles, self._field_q, self._clearance):
+        for obstacle, q_map, clearance, cutoff in zip(self.obstacles, self._field_q, self._clearance, self._cutoffs):
             x = points[obstacle.points][0].float()
             repulsion = obstacle.repulsion or self.repulsion
-            # beyond kappa nothing pushes: a field may answer there by a cheaper bound (Field.distance's cutoff)
-            cutoff = repulsion.kappa + (0.0 if clearance is None else float(clearance.max()))
             if obstacle.moving:
                 distance, gradient = self._moving_distance(obstacle, x, observed, cutoff)
             else:

@@ -112,6 +112,30 @@ def _links_without_geometry_between(root: ET.Element, kept: set[str]) -> set[str
     return between
 
 
+@dataclass
+class ControlLoopConfig:
+    """The loop every task runs: control rate, episode length, physics steps per control step (paper IV-B)."""
+
+    control_hz: float = 60.0  # IV-B
+    episode_s: float = 30.0  # IV-B
+    substeps: int = 4  # physics steps per control step (authors: 240 Hz)
+    collision: str = "visual"  # what collides in the simulation: the link meshes every distance model is built
+    # from ("visual", convex pieces by V-HACD) or the URDF's collision meshes ("urdf"; PAL's, coarser)
+
+    def __post_init__(self) -> None:
+        if self.control_hz <= 0 or self.episode_s <= 0 or self.substeps < 1:
+            raise ValueError(f"need positive control_hz, episode_s and substeps, got {self.control_hz}, "
+                             f"{self.episode_s}, {self.substeps}")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.episode_s * self.control_hz))
+
+
 @dataclass(frozen=True)
 class Contact:
     """Two links of the simulation touching or interpenetrating (``depth`` metres, positive when they overlap)."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from redsdf.envs.bullet import BulletRobot, Contact, PosedBody
+from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig, PosedBody
 from redsdf.geometry.articulated import ArticulatedBody, load_articulated
 from redsdf.motion.clip import Clip
 
@@ -22,13 +22,9 @@ HAND = "right"
 
 
 @dataclass
-class SharedWorkspaceConfig:
+class SharedWorkspaceConfig(ControlLoopConfig):
     """The task; defaults are the paper's (IV-C) and, where it is silent, the authors' code (field notes)."""
 
-    control_hz: float = 60.0  # IV-B, IV-C
-    episode_s: float = 30.0
-    substeps: int = 4  # physics steps per control step (authors: 240 Hz)
-    collision: str = "visual"  # the robot's collision model (WholeBodyTaskConfig.collision)
     table_centre: tuple[float, float, float] = (0.8, -0.15, 0.4)  # metres, robot base frame (authors)
     table_half_extents: tuple[float, float, float] = (0.4, 0.4, 0.4)  # the top at 0.8 m (authors)
     targets: int = 9  # per episode, the next active once the current one is reached (IV-C)
@@ -47,16 +43,9 @@ class SharedWorkspaceConfig:
     human_start_s: float = 0.0  # where in the clip an episode starts
 
     def __post_init__(self) -> None:
-        if self.control_hz <= 0 or self.episode_s <= 0 or self.substeps < 1 or self.targets < 1:
-            raise ValueError("need positive control_hz, episode_s, substeps and targets")
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.control_hz
-
-    @property
-    def steps(self) -> int:
-        return int(round(self.episode_s * self.control_hz))
+        super().__post_init__()
+        if self.targets < 1:
+            raise ValueError(f"need at least one target, got {self.targets}")
 
 
 @dataclass

@@ -8,7 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
-from redsdf.envs.bullet import BulletRobot, Contact
+from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig
 from redsdf.geometry.articulated import ArticulatedBody, load_articulated
 
 HANDS = ("left", "right")
@@ -16,14 +16,9 @@ JOINTS = ("torso_lift_joint",) + tuple(f"arm_{side}_{k}_joint" for side in HANDS
 
 
 @dataclass
-class WholeBodyTaskConfig:
+class WholeBodyTaskConfig(ControlLoopConfig):
     """The task; defaults are the paper's (IV-B) and, where it is silent, the authors' code (field notes)."""
 
-    control_hz: float = 60.0  # IV-B
-    episode_s: float = 30.0  # IV-B
-    substeps: int = 4  # physics steps per control step (authors: 240 Hz)
-    collision: str = "visual"  # what collides in the simulation: the link meshes every distance model is built
-    # from ("visual", convex pieces by V-HACD) or the URDF's collision meshes ("urdf"; PAL's, coarser)
     success_radius: float = 0.03  # metres: a hand within this of its target has reached it (IV-B)
     success_steps: int = 10  # consecutive steps both hands must hold it for the reach time (authors)
     start_torso: float = 0.0  # metres (authors)
@@ -39,19 +34,9 @@ class WholeBodyTaskConfig:
     settle_speed: float = 1e-3  # rad/s (m/s for the torso), the largest joint speed of a still robot
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.target_y is None:
             self.target_y = {"left": (-0.3, 0.0), "right": (0.0, 0.3)}
-        if self.control_hz <= 0 or self.episode_s <= 0 or self.substeps < 1:
-            raise ValueError(f"need positive control_hz, episode_s and substeps, got {self.control_hz}, "
-                             f"{self.episode_s}, {self.substeps}")
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.control_hz
-
-    @property
-    def steps(self) -> int:
-        return int(round(self.episode_s * self.control_hz))
 
 
 @dataclass

@@ -25,7 +25,8 @@ from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
 from redsdf.experiments.methods import PoIConfig
-from redsdf.experiments.runner import mean_ci, run_episodes
+from redsdf.experiments.methods import parse_method as parse_presets
+from redsdf.experiments.runner import control_metrics, control_rows, markdown_table, mean_ci, plus_minus, run_episodes
 from redsdf.motion.clip import Clip, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -47,19 +48,8 @@ HAND_CENTRE = np.array([0.018, -0.07, 0.0])  # metres, in each hand link's frame
 
 
 def parse_method(method: str) -> tuple[str, RepulsionConfig | None]:
-    """(distance model, repulsion of the person) of a method name, or ``<distance>:<kappa>:<v_bar>`` (tuning);
-    ValueError listing the names for an unknown one."""
-    if method == "none":
-        return "none", None
-    if ":" in method:
-        distance, kappa, v_bar = method.split(":")
-        if distance in DISTANCES:
-            return distance, RepulsionConfig(kappa=float(kappa), v_bar=float(v_bar))
-    distance, _, preset = method.partition("-")
-    if distance in PRESETS and preset in PRESETS[distance]:
-        return distance, PRESETS[distance][preset]
-    raise ValueError(f"unknown method '{method}'; methods are {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR with "
-                     f"DISTANCE one of {', '.join(DISTANCES)}")
+    """(distance model, repulsion of the person) of a method name (``methods.parse_method`` with these presets)."""
+    return parse_presets(method, PRESETS)
 
 
 @dataclass
@@ -263,44 +253,27 @@ def summarise(records: list[dict]) -> dict[str, dict]:
     summary = {}
     for method in dict.fromkeys(r["method"] for r in records):
         mine = [r for r in records if r["method"] == method]
-        free = [r for r in mine if not r["collision"]]
         hits = [r["collision_detail"]["with"] for r in mine if r["collision"]]
         summary[method] = {
             "episodes": len(mine), "collisions": len(hits),
             "collisions_with": {what: hits.count(what) for what in ("human", "table", "self")},
             "targets": mean_ci([r["targets_reached"] for r in mine]),
             "all_targets": float(np.mean([r["success"] for r in mine])),
-            "smoothness": mean_ci([r["smoothness"] for r in free]),
-            "distance_ms": float(np.median([r["distance_ms"] for r in mine])),
-            "step_ms": float(np.median([r["step_ms"] for r in mine])),
-            "faults": int(sum(r["faults"] for r in mine)),
+            **control_metrics(mine),
         }
     return summary
 
 
 def format_table(summary: dict[str, dict], threads: int = 1) -> str:
     """A markdown table laid out like the paper's Table I, bottom (methods as columns)."""
-    methods = list(summary)
-
-    def row(name: str, cell) -> str:
-        return f"| {name} | " + " | ".join(cell(summary[m]) for m in methods) + " |"
-
-    def pm(value: tuple[float, float], digits: int = 2) -> str:
-        return f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
-
     def hits(s: dict) -> str:
         parts = [f"{n} {w}" for w, n in s["collisions_with"].items() if n]
         return f"{s['collisions']}/{s['episodes']}" + (f" ({', '.join(parts)})" if parts else "")
 
-    return "\n".join(["| | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|",
-                      row("Episodes", lambda s: str(s["episodes"])),
-                      row("# collisions", hits),
-                      row("# targets (of 9)", lambda s: pm(s["targets"])),
-                      row("All 9 reached", lambda s: f"{100 * s['all_targets']:.1f} %"),
-                      row("Smoothness", lambda s: pm(s["smoothness"])),
-                      row(f"Distance time (ms, {threads} thread)", lambda s: f"{s['distance_ms']:.2f}"),
-                      row(f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}"),
-                      row("Fail-safe stops (steps)", lambda s: str(s["faults"]))]) + "\n"
+    return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])), ("# collisions", hits),
+                                    ("# targets (of 9)", lambda s: plus_minus(s["targets"])),
+                                    ("All 9 reached", lambda s: f"{100 * s['all_targets']:.1f} %"),
+                                    *control_rows(threads), ("Fail-safe stops (steps)", lambda s: str(s["faults"]))])
 
 
 def traced_episode(config: HriExperimentConfig, out: Path, method: str, seed: int, frames: int = 0,

@@ -47,20 +47,24 @@ class PoIConfig:
     seed: int = 0
 
 
-def parse_method(method: str) -> tuple[str, RepulsionConfig | None]:
-    """(distance model, repulsion) of a method name; ValueError listing the names for an unknown one. A name may
-    also be ``<distance>:<kappa>:<v_bar>`` for a setting of one's own (tuning)."""
+def parse_method(method: str, presets: dict[str, dict[str, RepulsionConfig]] | None = None
+                 ) -> tuple[str, RepulsionConfig | None]:
+    """(distance model, repulsion) of a method name, ``none`` or ``<distance>-<preset>`` of ``presets`` (default:
+    whole-body control's); ValueError listing the names for an unknown one. A name may also be
+    ``<distance>:<kappa>:<v_bar>`` for a setting of one's own (tuning)."""
+    presets = PRESETS if presets is None else presets
     if method == "none":
         return "none", None
     if ":" in method:
         distance, kappa, v_bar = method.split(":")
-        if distance in DISTANCES:
+        if distance in presets:
             return distance, RepulsionConfig(kappa=float(kappa), v_bar=float(v_bar))
     distance, _, preset = method.partition("-")
-    if distance in PRESETS and preset in PRESETS[distance]:
-        return distance, PRESETS[distance][preset]
-    raise ValueError(f"unknown method '{method}'; methods are {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR with "
-                     f"DISTANCE one of {', '.join(DISTANCES)}")
+    if distance in presets and preset in presets[distance]:
+        return distance, presets[distance][preset]
+    names = ("none",) + tuple(f"{d}-{p}" for d in presets for p in presets[d])
+    raise ValueError(f"unknown method '{method}'; methods are {', '.join(names)}, or DISTANCE:KAPPA:V_BAR with "
+                     f"DISTANCE one of {', '.join(presets)}")
 
 
 class WholeBodyControllers:

@@ -83,6 +83,35 @@ def mean_ci(values) -> tuple[float, float]:
     return float(values.mean()), float(half)
 
 
+def control_metrics(records: list[dict]) -> dict:
+    """What every experiment reports of its episodes (one method's records): smoothness over the collision-free
+    ones (mean, 95 % interval), median distance and control-step times, and fail-safe stops."""
+    return {"smoothness": mean_ci([r["smoothness"] for r in records if not r["collision"]]),
+            "distance_ms": float(np.median([r["distance_ms"] for r in records])),
+            "step_ms": float(np.median([r["step_ms"] for r in records])),
+            "faults": int(sum(r["faults"] for r in records))}
+
+
+def plus_minus(value: tuple[float, float], digits: int = 2) -> str:
+    """A (mean, half-width) pair as "mean ± half-width"."""
+    return f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
+
+
+def control_rows(threads: int) -> list[tuple[str, Callable]]:
+    """The table rows of ``control_metrics``' smoothness and times."""
+    return [("Smoothness", lambda s: plus_minus(s["smoothness"])),
+            (f"Distance time (ms, {threads} thread)", lambda s: f"{s['distance_ms']:.2f}"),
+            (f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}")]
+
+
+def markdown_table(summary: dict[str, dict], rows: list[tuple[str, Callable]]) -> str:
+    """Methods as columns, one row per (name, cell of a method's summary), as the paper's Table I."""
+    methods = list(summary)
+    lines = ["| | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    lines += [f"| {name} | " + " | ".join(cell(summary[m]) for m in methods) + " |" for name, cell in rows]
+    return "\n".join(lines) + "\n"
+
+
 def choose_presets(summary: dict[str, dict], score: str = "success_rate") -> dict[str, dict[str, str]]:
     """From tuning runs of ``distance:kappa:v_bar`` methods, per distance model: ``task``, the setting with the
     highest ``score`` (a summary key; fewer collisions break ties), and ``cautious``, among the settings that

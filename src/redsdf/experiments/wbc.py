@@ -14,7 +14,7 @@ import numpy as np
 
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method
-from redsdf.experiments.runner import mean_ci, run_episodes
+from redsdf.experiments.runner import control_metrics, control_rows, markdown_table, mean_ci, plus_minus, run_episodes
 
 
 @dataclass
@@ -136,40 +136,24 @@ def summarise(records: list[dict]) -> dict[str, dict]:
     summary = {}
     for method in dict.fromkeys(r["method"] for r in records):
         mine = [r for r in records if r["method"] == method]
-        free = [r for r in mine if not r["collision"]]
         summary[method] = {
             "episodes": len(mine), "success_rate": float(np.mean([r["success"] for r in mine])),
             "collisions": int(sum(r["collision"] for r in mine)),
             "final_error_cm": mean_ci([100 * r["final_error_m"] for r in mine]),
             "reach_time_s": mean_ci([r["reach_time_s"] for r in mine]),
-            "smoothness": mean_ci([r["smoothness"] for r in free]),
-            "distance_ms": float(np.median([r["distance_ms"] for r in mine])),
-            "step_ms": float(np.median([r["step_ms"] for r in mine])),
-            "faults": int(sum(r["faults"] for r in mine)),
+            **control_metrics(mine),
         }
     return summary
 
 
 def format_table(summary: dict[str, dict], threads: int = 1) -> str:
     """A markdown table laid out like the paper's Table I (methods as columns)."""
-    methods = list(summary)
-
-    def row(name: str, cell) -> str:
-        return f"| {name} | " + " | ".join(cell(summary[m]) for m in methods) + " |"
-
-    def pm(value: tuple[float, float], digits: int = 2) -> str:
-        return f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
-
-    lines = ["| | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|",
-             row("Episodes", lambda s: str(s["episodes"])),
-             row("Success rate", lambda s: f"{100 * s['success_rate']:.1f} %"),
-             row("# collisions", lambda s: f"{s['collisions']}/{s['episodes']}"),
-             row("Final err. (cm)", lambda s: pm(s["final_error_cm"])),
-             row("Reach time (s)", lambda s: pm(s["reach_time_s"])),
-             row("Smoothness", lambda s: pm(s["smoothness"])),
-             row(f"Distance time (ms, {threads} thread)", lambda s: f"{s['distance_ms']:.2f}"),
-             row(f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}")]
-    return "\n".join(lines) + "\n"
+    return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])),
+                                    ("Success rate", lambda s: f"{100 * s['success_rate']:.1f} %"),
+                                    ("# collisions", lambda s: f"{s['collisions']}/{s['episodes']}"),
+                                    ("Final err. (cm)", lambda s: plus_minus(s["final_error_cm"])),
+                                    ("Reach time (s)", lambda s: plus_minus(s["reach_time_s"])),
+                                    *control_rows(threads)])
 
 
 def traced_episode(config: WholeBodyExperimentConfig, method: str, seed: int, frames: int = 0) -> tuple[dict, list]:
