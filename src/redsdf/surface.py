@@ -157,6 +157,17 @@ def sample_sensor(body: Body, views: int = 14, resolution: int = 256, fov_deg: f
     return points, normals
 
 
+def depth_camera_points(body: Body, eye, target, fov_deg: float = 60.0, resolution: int = 160,
+                        depth_noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """(P, 3) float64 metres, body frame: what one pinhole depth camera at ``eye`` (3,) looking at ``target``
+    (3,) sees of the body (every part; the first hit per pixel), with Gaussian noise of ``depth_noise`` metres
+    along each ray."""
+    eye, target = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    _check_sensor(1, resolution, fov_deg, float(np.linalg.norm(target - eye)), 0.0, 1.0, 3, 1.0, depth_noise, None)
+    return _depth_points(_raycasting_scene(body), eye, target, fov_deg, resolution, depth_noise,
+                         np.random.default_rng(seed))
+
+
 def _check_sensor(views: int, resolution: int, fov_deg: float, distance: float, radius: float,
                   normal_radius: float, normal_neighbours: int, consistency_deg: float, depth_noise: float,
                   voxel: float | None) -> None:

@@ -138,6 +138,8 @@ class ControlStep:
     step_ms: float = 0.0  # wall time of the whole step: kinematics, queries, fields, rescaling
     min_distance: float = float("inf")  # metres: the smallest distance any point of interest read
     scale: float = 1.0  # the common factor of rescale_to_limits
+    obstacle_ms: dict[str, float] = field(default_factory=dict)  # wall time of each obstacle's query
+    nearest: dict[str, float] = field(default_factory=dict)  # metres: the smallest distance read per obstacle
 
 
 class Controller:
@@ -151,6 +153,9 @@ class Controller:
         repulsion: eq. 5-6; pid: the attractor; dt: the control period, seconds.
         weigh_by_speed: weigh each joint's command by its speed limit over the fastest joint's (see below);
             False gives the paper's plain Jacobian transpose.
+        combine: how a point's pushes from several obstacles add up: "mean" over every obstacle of its group (eq.
+            7), or "active", the mean over the obstacles within their kappa of it, so that an obstacle far away
+            does not dilute a near one's push (a keep-out distance then holds whatever else the point avoids).
     """
 
     LIMIT_TOLERANCE = 1e-3  # rad or m: q this close outside a limit is read at the limit (position control
@@ -158,7 +163,11 @@ class Controller:
 
     def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
                  upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
-                 pid: PIDConfig | None = None, dt: float = 1 / 60, weigh_by_speed: bool = True):
+                 pid: PIDConfig | None = None, dt: float = 1 / 60, weigh_by_speed: bool = True,
+                 combine: str = "mean"):
+        if combine not in ("mean", "active"):
+            raise ValueError(f"combine must be 'mean' (eq. 7) or 'active', got '{combine}'")
+        self.combine = combine
         self.kinematics, self.hands, self.obstacles = kinematics, dict(hands), list(obstacles)
         self.joint_names = tuple(kinematics.joint_names)
         self.lower, self.upper, self.max_speed = (np.asarray(a, dtype=np.float64) for a in (lower, upper, max_speed))
@@ -239,10 +248,11 @@ class Controller:
             velocity = self.pids[hand](np.asarray(targets[hand], dtype=np.float64) - position[0].numpy(), self.dt)
             qdot += jacobian[0].numpy().T @ velocity
         query_start = time.perf_counter()
-        pushes: dict[str, list[torch.Tensor]] = {}
-        nearest = float("inf")
+        pushes: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        obstacle_ms, nearest = {}, {}
         q32 = torch.from_numpy(q.astype(np.float32))
         for obstacle, q_map, clearance, cutoff in zip(self.obstacles, self._field_q, self._clearance, self._cutoffs):
+            start_query = time.perf_counter()
             x = points[obstacle.points][0].float()
             repulsion = obstacle.repulsion or self.repulsion
             if obstacle.moving:
@@ -256,18 +266,26 @@ class Controller:
                 distance = distance - clearance
             if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
                 raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
-            nearest = min(nearest, float(distance.min())) if len(distance) else nearest
-            pushes.setdefault(obstacle.points, []).append(repulsive_velocity(distance, gradient, repulsion))
+            obstacle_ms[obstacle.name] = (time.perf_counter() - start_query) * 1e3
+            nearest[obstacle.name] = float(distance.min()) if len(distance) else float("inf")
+            pushes.setdefault(obstacle.points, []).append((repulsive_velocity(distance, gradient, repulsion),
+                                                          distance < repulsion.kappa))
         distance_ms = (time.perf_counter() - query_start) * 1e3
-        for group, velocities in pushes.items():
-            velocity = torch.stack(velocities).mean(dim=0).double()  # eq. 7: the mean over the group's obstacles
+        for group, parts in pushes.items():
+            velocities = torch.stack([v for v, _ in parts])  # (O, P, 3)
+            if self.combine == "mean":  # eq. 7: the mean over the group's obstacles
+                velocity = velocities.mean(dim=0)
+            else:
+                active = torch.stack([a for _, a in parts]).float()  # (O, P)
+                velocity = velocities.sum(dim=0) / active.sum(dim=0).clamp(min=1).unsqueeze(1)
             jacobian = points[group][1]  # (P, 3, dof)
-            qdot += torch.einsum("pkd,pk->d", jacobian, velocity).numpy()  # eq. 8: sum of J_i^T x_i
+            qdot += torch.einsum("pkd,pk->d", jacobian, velocity.double()).numpy()  # eq. 8: sum of J_i^T x_i
         qdot = self.weights * qdot
         if not np.isfinite(qdot).all():
             raise ValueError("the joint velocity is not finite")
         qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)
-        return ControlStep(qdot, distance_ms=distance_ms, min_distance=nearest, scale=scale)
+        return ControlStep(qdot, distance_ms=distance_ms, min_distance=min(nearest.values(), default=float("inf")),
+                           scale=scale, obstacle_ms=obstacle_ms, nearest=nearest)
 
     @staticmethod
     def _moving_distance(obstacle: Obstacle, x: torch.Tensor, observed: dict, cutoff: float

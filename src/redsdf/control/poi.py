@@ -78,9 +78,13 @@ class PointKinematics:
             ``joint_names`` order.
         joint_names: the controlled joints (q), radians or metres.
         groups: name -> PointsOfInterest.
+        held: values of joints outside q, radians or metres (default: the chain's, zero).
     """
 
-    def __init__(self, chain: Chain, joint_names: tuple[str, ...], groups: dict[str, PointsOfInterest]):
+    def __init__(self, chain: Chain, joint_names: tuple[str, ...], groups: dict[str, PointsOfInterest],
+                 held: dict[str, float] | None = None):
+        if held:  # joints outside q that the robot holds at other values than zero (a tucked arm)
+            chain = Chain(list(chain.joints.values()), chain.joint_names, {**chain.fixed_values, **held})
         links = {link for group in groups.values() for link in group.links}
         links |= {chain.joints[n].child for n in joint_names}  # every joint of q stays, even if it moves no point
         self.chain = chain.restricted(sorted(links), tuple(joint_names))

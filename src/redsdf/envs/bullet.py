@@ -253,6 +253,15 @@ class BulletRobot:
         for _ in range(self.substeps):
             self._call("stepSimulation")
 
+    def step_velocity(self, qdot: np.ndarray) -> None:
+        """Drive the controlled joints at qdot (dof,) rad/s or m/s by pybullet's velocity control for one control
+        period: the joints follow it (1.00 of the command in ``benchmarks/bench_tracking.py``), where position
+        targets lag or overshoot it (``step``)."""
+        self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.VELOCITY_CONTROL,
+                   targetVelocities=[float(v) for v in qdot])
+        for _ in range(self.substeps):
+            self._call("stepSimulation")
+
     def contacts(self) -> list[Contact]:
         """Self-contacts of the last step between links that are not exempt, deeper than CONTACT_DEPTH, deepest
         first."""
@@ -296,6 +305,17 @@ class BulletRobot:
         shape = self._call("createVisualShape", self.p.GEOM_SPHERE, radius=radius, rgbaColor=list(rgba))
         return self._call("createMultiBody", baseMass=0, baseVisualShapeIndex=shape,
                           basePosition=[float(v) for v in position])
+
+    def add_cylinder(self, radius: float, length: float, rgba=(0.9, 0.9, 0.95, 1.0)) -> int:
+        """A cylinder along its z axis to look at (no collision): an object carried in a rendered picture."""
+        shape = self._call("createVisualShape", self.p.GEOM_CYLINDER, radius=radius, length=length,
+                           rgbaColor=list(rgba))
+        return self._call("createMultiBody", baseMass=0, baseVisualShapeIndex=shape)
+
+    def move(self, body: int, pose: np.ndarray) -> None:
+        """Put body ``body`` (a marker, an object) at the world pose (4, 4)."""
+        position, orientation = _position_quaternion(np.asarray(pose, dtype=np.float64))
+        self._call("resetBasePositionAndOrientation", body, position, orientation)
 
     def render(self, width: int = 480, height: int = 360, eye=(1.45, -0.95, 1.45), look_at=(0.2, 0.0, 0.85),
                fov: float = 45.0) -> tuple[np.ndarray, np.ndarray]:

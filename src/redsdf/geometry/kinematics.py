@@ -192,28 +192,34 @@ class Chain:
 
     def point_jacobian(self, q: torch.Tensor, links: np.ndarray, points: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Positions and Jacobians of points fixed to links, in closed form (no autograd).
+        """Positions and Jacobians of points fixed to links at one configuration q (1, dof): positions (P, 3)
+        metres in the root frame and Jacobians (P, 3, dof). ``point_jacobians`` for a batch."""
+        positions, jacobians = self.point_jacobians(q[:1], links, points)
+        return positions[0], jacobians[0]
+
+    def point_jacobians(self, q: torch.Tensor, links: np.ndarray, points: torch.Tensor
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Positions and Jacobians of points fixed to links, in closed form (no autograd), for a batch.
 
         Args:
-            q: (1, dof) one configuration (radians, metres).
+            q: (B, dof) configurations (radians, metres).
             links: (P,) int index into ``link_names`` of the link each point is fixed to.
             points: (P, 3) the points in their link's frame, metres.
         Returns:
-            positions (P, 3) metres in the root frame and Jacobians (P, 3, dof): d position / d q.
+            positions (B, P, 3) metres in the root frame and Jacobians (B, P, 3, dof): d position / d q.
         """
         poses, joint_axes, joint_origins = self._forward(q)
-        poses = poses[0]
-        rotation, translation = poses[links, :3, :3], poses[links, :3, 3]
-        positions = (rotation @ points.unsqueeze(-1)).squeeze(-1) + translation
+        rotation, translation = poses[:, links, :3, :3], poses[:, links, :3, 3]
+        positions = (rotation @ points.unsqueeze(-1)).squeeze(-1) + translation  # (B, P, 3)
         masks, factors, joints, columns, prismatic = self._jacobian_columns(links)
-        axis, origin = joint_axes[0, joints], joint_origins[0, joints]  # (C, 3) each
-        lever = positions.unsqueeze(1) - origin.unsqueeze(0)  # (P, C, 3)
-        velocity = torch.where(prismatic[None, :, None], axis.expand_as(lever),
-                               torch.cross(axis.expand_as(lever), lever, dim=2))
-        velocity = velocity * (masks.to(q.dtype) * factors.to(q.dtype)).unsqueeze(2)  # (P, C, 3)
-        jacobian = torch.zeros(len(links), self.dof, 3, dtype=q.dtype, device=q.device)
-        jacobian.index_add_(1, columns, velocity)
-        return positions, jacobian.transpose(1, 2)
+        axis, origin = joint_axes[:, joints], joint_origins[:, joints]  # (B, C, 3) each
+        lever = positions.unsqueeze(2) - origin.unsqueeze(1)  # (B, P, C, 3)
+        axis = axis.unsqueeze(1).expand_as(lever)
+        velocity = torch.where(prismatic[None, None, :, None], axis, torch.cross(axis, lever, dim=3))
+        velocity = velocity * (masks.to(q.dtype) * factors.to(q.dtype)).unsqueeze(2)  # (B, P, C, 3)
+        jacobian = torch.zeros(len(q), len(links), self.dof, 3, dtype=q.dtype, device=q.device)
+        jacobian.index_add_(2, columns, velocity)
+        return positions, jacobian.transpose(2, 3)
 
     def _jacobian_columns(self, links: np.ndarray) -> tuple[torch.Tensor, ...]:
         """For every joint moved by q (a configuration joint or one of its mimics): (P, C) bool masks of the points

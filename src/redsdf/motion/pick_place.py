@@ -102,7 +102,7 @@ class PickPlaceGenerator:
         c = self.config
         rng = np.random.default_rng([seed, 7])
         root = self._stance(rng)
-        preferred = self._preferred_pose(rng)
+        preferred = self.preferred_pose(rng)
         tempo = rng.uniform(*c.tempo)
         handed = "right" if rng.random() < c.right_handed else "left"
         frames = [preferred[None]]
@@ -134,7 +134,7 @@ class PickPlaceGenerator:
         pose[:3, 3] = (x, y, PELVIS_HEIGHT)
         return pose
 
-    def _preferred_pose(self, rng: np.random.Generator) -> np.ndarray:
+    def preferred_pose(self, rng: np.random.Generator) -> np.ndarray:
         """The person's resting posture: arms hanging a little out and bent, a slight stoop, eyes on the table."""
         q = self.body.default_q.copy()
         values = {"middle_lumbar_Z": rng.uniform(0.0, 0.08), "middle_cervical_Z": rng.uniform(0.25, 0.45)}
@@ -159,7 +159,7 @@ class PickPlaceGenerator:
         holds = {1: rng.uniform(*c.grasp_hold), 4: rng.uniform(*c.release_hold)}
         keys, q = [start], start
         for goal in goals:
-            q = self._reach(q, side, goal, root, preferred)
+            q = self.reach(q, side, goal, root, preferred)
             if q is None:
                 return None
             keys.append(q)
@@ -230,7 +230,7 @@ class PickPlaceGenerator:
         position = self._points(q, side)[0][0]
         return (root @ self.body.base @ np.append(position, 1.0))[:3]
 
-    def _reach(self, start: np.ndarray, side: str, goal_world: np.ndarray, root: np.ndarray,
+    def reach(self, start: np.ndarray, side: str, goal_world: np.ndarray, root: np.ndarray,
                preferred: np.ndarray, iterations: int = 40, tolerance: float = 0.01) -> np.ndarray | None:
         """A pose that puts the ``side`` hand's grasp point at ``goal_world`` (3,) with the eyes on it, near the
         preferred pose: damped Gauss-Newton over the arm, trunk and neck, within the joint limits. None if the
