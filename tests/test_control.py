@@ -166,3 +166,69 @@ def test_control_knows_no_simulator():
             "if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
+
+
+class _CountingBall(Ball):
+    """A ball that counts how often it is asked: a moving obstacle for the robot-side loop."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.calls = 0
+
+    def _query(self, x, q):
+        self.calls += 1
+        return super()._query(x, q)
+
+
+def _looped(watchdog=None):
+    from redsdf.control.loop import ReactiveLoop
+
+    ball = _CountingBall(radius=0.1)
+    controller = Controller(_PointRobot(), {}, [Obstacle("person", ball, "point", moving=True)], -np.ones(3) * 9,
+                            np.ones(3) * 9, np.ones(3) * 100, RepulsionConfig(kappa=0.2, v_bar=1.0))
+    return ReactiveLoop(controller, watchdog), ball
+
+
+def test_watchdog_brakes_then_stops_on_stale_input_and_never_uses_the_old_pose():
+    from redsdf.control.loop import WatchdogConfig
+
+    loop, ball = _looped(WatchdogConfig(fresh_s=0.1, stop_s=0.3))
+    q = np.array([0.15, 0.0, 0.0])  # 5 cm from the ball's surface: pushed at 0.75 m/s along +x
+    assert loop.step(q, {}, now_s=0.0).state == "stopped", "no estimate yet: the robot stands"
+    assert ball.calls == 0
+    loop.observe(np.zeros(0), np.eye(4), stamp_s=1.0, pose_ms=2.5)
+    fresh = loop.step(q, {}, now_s=1.05)
+    assert fresh.state == "tracking" and fresh.pose_ms == 2.5 and ball.calls == 1
+    assert_close(fresh.qdot, [0.75, 0, 0], 1e-6, "a fresh estimate: the controller's push")
+    assert loop.step(q, {}, now_s=1.06).pose_ms == 0.0, "a pose update counts once"
+    calls = ball.calls
+    braking = loop.step(q, {}, now_s=1.2)  # 0.2 s old: halfway from fresh to stop
+    assert braking.state == "braking" and ball.calls == calls, "a stale pose is not asked again"
+    assert_close(braking.qdot, [0.375, 0, 0], 1e-6, "the last fresh command, scaled down")
+    stopped = loop.step(q, {}, now_s=1.31)
+    assert stopped.state == "stopped" and not stopped.qdot.any() and ball.calls == calls
+    loop.observe(np.zeros(0), np.eye(4), stamp_s=0.5)  # older than the one held: ignored
+    assert loop.step(q, {}, now_s=1.4).state == "stopped"
+    loop.observe(np.zeros(0), np.eye(4), stamp_s=1.38)
+    assert loop.step(q, {}, now_s=1.4).state == "tracking", "a fresh estimate resumes"
+
+
+def test_perceive_times_the_estimator_and_keeps_its_reason():
+    loop, _ = _looped()
+    assert loop.perceive(lambda frame, stamp: "3 keypoints, fewer than 6", None, 0.0) == "3 keypoints, fewer than 6"
+    assert loop.estimate is None
+    assert loop.perceive(lambda frame, stamp: (np.zeros(0), np.eye(4)), None, 0.5) == ""
+    assert loop.estimate.stamp_s == 0.5 and loop.estimate.pose_ms >= 0
+
+
+def test_active_combination_keeps_a_far_obstacle_from_diluting_a_near_one():
+    """Eq. 7 averages a point's pushes over every obstacle of its group; 'active' over those within kappa."""
+    near, far = Ball((0.0, 0.0, 0.0)), Ball((5.0, 0.0, 0.0))
+    obstacles = [Obstacle("near", near, "point", ()), Obstacle("far", far, "point", ())]
+    args = (-np.ones(3) * 9, np.ones(3) * 9, np.ones(3) * 100, RepulsionConfig(kappa=0.2, v_bar=1.0))
+    q = np.array([0.15, 0.0, 0.0])
+    mean = Controller(_PointRobot(), {}, obstacles, *args).step(q, {})
+    active = Controller(_PointRobot(), {}, obstacles, *args, combine="active").step(q, {})
+    assert_close(mean.qdot, [0.375, 0, 0], 1e-6, "eq. 7: half the push")
+    assert_close(active.qdot, [0.75, 0, 0], 1e-6, "only the near ball counts")
+    assert set(active.obstacle_ms) == {"near", "far"} and active.nearest["near"] < active.nearest["far"]

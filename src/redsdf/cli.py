@@ -392,6 +392,67 @@ def cmd_hri(args) -> None:
     print(f"episodes, table and pictures in {args.out}")
 
 
+def cmd_handover(args) -> None:
+    from redsdf.envs.handover import HandoverConfig
+    from redsdf.experiments.handover import HandoverExperimentConfig, TrackerConfig, format_report, run_and_report
+
+    outage = None if args.no_outage else tuple(args.outage)
+    tracker = TrackerConfig(format=args.format, noise=args.noise, dropout=args.dropout, latency_s=args.latency,
+                            outage=outage)
+    config = HandoverExperimentConfig(seed=args.seed, task=HandoverConfig(episode_s=args.seconds), tracker=tracker,
+                                      keep_out=args.keep_out, human_model=args.human_model, threads=args.threads)
+    record = run_and_report(config, args.out, pictures=not args.no_pictures, progress=not args.quiet)
+    print(format_report(record), end="")
+    print(f"summary, trace and pictures in {args.out}")
+
+
+def cmd_track(args) -> None:
+    from redsdf.atomic import write_text
+    from redsdf.geometry.articulated import load_articulated
+    from redsdf.motion.clip import write_clip
+    from redsdf.perception.ik import KeypointFitter
+    from redsdf.perception.keypoints import read_keypoints
+
+    source = Path(args.keypoints)
+    if source.suffix in (".npz", ".json"):
+        keypoints = read_keypoints(source)
+    else:
+        from redsdf.perception.rosbag import read_marker_bag
+
+        keypoints = read_marker_bag(source, topic=args.topic, format=args.format or "azure-kinect", body=args.body)
+    if args.transform:
+        keypoints = keypoints.transformed(_read_transform(args.transform))
+    fitter = KeypointFitter(load_articulated("human"), keypoints.names, args.format)
+    track = fitter.track(keypoints)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    track.write(out / "track.npz")
+    summary = track.summary()
+    write_text(out / "fit.json", json.dumps(summary, indent=1))
+    if summary["solved"]:
+        write_clip(track.to_clip(), out / "clip.npz")
+    print(f"{summary['solved']} of {summary['frames']} frames solved; keypoint fit error mean {summary['mean_mm']} "
+          f"mm, median {summary['median_mm']} mm, p95 {summary['p95_mm']} mm")
+    for frame, reason in list(summary["not_solved"].items())[:5]:
+        print(f"  frame {frame} not solved: {reason}")
+    print(f"poses (track.npz), clip (clip.npz) and fit errors (fit.json) in {out}")
+
+
+def _read_transform(path: str):
+    """A (4, 4) pose from a .npy file or a text file of 16 numbers."""
+    import numpy as np
+
+    from redsdf.errors import InputError
+
+    try:
+        values = np.load(path) if str(path).endswith(".npy") else np.loadtxt(path)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read the transform {path}: {exc}") from None
+    if np.size(values) != 16:
+        raise InputError(f"the transform {path} must hold 16 numbers (a 4 x 4 pose), got {np.size(values)}")
+    return np.asarray(values, dtype=np.float64).reshape(4, 4)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="redsdf", description="Regularized deep signed distance fields (ReDSDF).")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -541,6 +602,42 @@ def build_parser() -> argparse.ArgumentParser:
     hr.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
     hr.add_argument("--quiet", action="store_true", help="no progress bar")
     hr.set_defaults(run=cmd_hri)
+
+    from redsdf.perception.keypoints import FORMATS as KEYPOINT_FORMATS
+
+    ho = commands.add_parser("handover", help="the handover of Fig. 1 in simulation: a simulated body tracker, the "
+                             "keypoint IK, the person's field on the robot under a watchdog, TIAGo++ bringing an "
+                             "object to the person's hand outside the 20 cm level set")
+    ho.add_argument("--out", required=True, help="folder for the summary, the per-step trace and the pictures")
+    ho.add_argument("--seed", type=int, default=0, help="the person's stance and reach, the tracker's noise")
+    ho.add_argument("--seconds", type=float, default=10.0, help="episode length")
+    ho.add_argument("--format", default="azure-kinect", choices=tuple(KEYPOINT_FORMATS), help="the tracker's keypoints")
+    ho.add_argument("--noise", type=float, default=0.02, help="keypoint noise, metres per axis")
+    ho.add_argument("--dropout", type=float, default=0.2, help="share of keypoints missing from each frame")
+    ho.add_argument("--latency", type=float, default=0.03, help="seconds from capture to the estimate")
+    ho.add_argument("--outage", type=float, nargs=2, default=(3.2, 3.8), metavar=("START", "END"),
+                    help="seconds with no tracker frames (the watchdog brakes and stops the robot)")
+    ho.add_argument("--no-outage", action="store_true", help="frames throughout")
+    ho.add_argument("--keep-out", type=float, default=0.20, help="the person's level set (metres) no point of "
+                    "interest enters before the final approach (Fig. 1: 20 cm)")
+    ho.add_argument("--human-model", default="human-motion-links", help="the person's field (a per-link model)")
+    ho.add_argument("--threads", type=int, default=1, help="torch threads (timings are reported for this many)")
+    ho.add_argument("--no-pictures", action="store_true", help="only the summary and the trace")
+    ho.add_argument("--quiet", action="store_true", help="no progress bar")
+    ho.set_defaults(run=cmd_handover)
+
+    tk = commands.add_parser("track", help="a body tracker's 3D keypoints (a keypoint file or a ROS bag) to the "
+                             "default human's poses: a clip and the fit errors")
+    tk.add_argument("keypoints", help="a keypoint file (.npz or .json, see redsdf.perception.keypoints) or a ROS 1 "
+                    ".bag / ROS 2 bag folder with a visualization_msgs/MarkerArray topic (Azure Kinect's layout)")
+    tk.add_argument("--out", required=True, help="folder for track.npz, clip.npz and fit.json")
+    tk.add_argument("--format", choices=tuple(KEYPOINT_FORMATS), help="the keypoints' names (default: told by the "
+                    "file's names; azure-kinect for a bag)")
+    tk.add_argument("--topic", help="the bag's marker topic (default: its only MarkerArray topic)")
+    tk.add_argument("--body", type=int, help="the tracked body id in the bag (default: the one seen most)")
+    tk.add_argument("--transform", metavar="FILE", help="a 4 x 4 pose (.npy or 16 numbers in text) taking the "
+                    "keypoints' frame to the world (z up)")
+    tk.set_defaults(run=cmd_track)
 
     ft = commands.add_parser("fit", help="data, training, evaluation and pictures in one go",
                              usage="redsdf fit MESH --out MODEL [options] | redsdf fit urdf URDF_OR_NAME --out MODEL "

@@ -391,3 +391,115 @@ def summarise(trace: list[dict], config: HandoverExperimentConfig, handed_over_s
                                                  else None}},
         "points_of_interest": point_count,
     }
+
+
+SCENE_CAMERA = {"eye": (0.55, -2.3, 1.55), "look_at": (0.75, -0.3, 0.95), "fov": 45.0}
+TRACE_COLUMNS = ("t", "phase", "state", "age_s", "pose_ms", "query_ms", "control_ms", "hand_error", "hand_speed",
+                 "arm_learned", "arm_exact", "gripper_learned", "gripper_exact", "left_learned", "left_exact")
+
+
+def run_and_report(config: HandoverExperimentConfig, out: str | os.PathLike, pictures: bool = True,
+                   progress: bool = True) -> dict:
+    """The episode and what it leaves in ``out``: summary.json, report.md, trace.csv and, with ``pictures``, the
+    person's keep-out level set as a red cloud in the scene (paper Fig. 1), a strip of the approach and the
+    distances over time. Returns the summary."""
+    from redsdf.atomic import write_text
+    from redsdf.envs.bullet import project
+    from redsdf.experiments import report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scene = HandoverScene(config)
+    frames, shown = [], {round(t * config.task.control_hz) for t in (0.5, 2.0, 3.5, 4.5, 6.0, 9.0)}
+
+    def observe(step: int, scene: HandoverScene, q: np.ndarray) -> None:
+        if pictures and step in shown:
+            image, camera = scene.env.robot.render(**SCENE_CAMERA)
+            pixels, _ = project(camera, scene.kinematics(q)["both"][0].numpy())
+            frames.append((step * config.task.dt, image, pixels))
+
+    start = time.perf_counter()
+    record = run_handover(config, scene, observer=observe, progress=progress)
+    record["wall_s"] = round(time.perf_counter() - start, 2)
+    trace = record.pop("trace")
+    report.write_csv(trace, out / "trace.csv", columns=TRACE_COLUMNS)
+    write_text(out / "summary.json", json.dumps({"config": config.to_dict(), "summary": record}, indent=1))
+    write_text(out / "report.md", format_report(record))
+    if pictures:
+        report.episode_strip(frames, out / "approach_strip.png", f"handover, seed {config.seed}: points of interest "
+                             "in blue")
+        plot_distances(trace, config, out / "distances.png")
+        level_set_picture(scene, config, record, out / "level_set.png")
+    scene.env.close()
+    return record
+
+
+def format_report(record: dict) -> str:
+    """The episode's numbers as Markdown."""
+    timing = record["timing_ms"]
+    rows = [("handed over", f"{'yes, at ' + str(record['handed_over_s']) + ' s' if record['handed_over'] else 'no'}"),
+            ("final approach from", f"{record['final_approach_s']} s"),
+            ("contact with the person or itself", record["contact"] or "none"),
+            ("points of interest", str(record["points_of_interest"])),
+            (f"a point inside the {100 * record['keep_out']:.0f} cm level set before the final approach",
+             "yes" if record["entered_keep_out_before_final"] else "no")]
+    for key, label in (("approach_min_exact", "closest before the final approach (exact, true pose)"),
+                       ("approach_min_learned", "closest before the final approach (learned field, true pose)"),
+                       ("final_min_exact", "closest in the final approach (exact)"),
+                       ("retreat_min_exact", "closest while retreating (exact)")):
+        rows.append((label, ", ".join(f"{g} {100 * v:.1f} cm" for g, v in record[key].items())))
+    watchdog = record["watchdog"]
+    rows.append(("control steps tracking / braking / stopped",
+                 f"{watchdog['tracking']} / {watchdog['braking']} / {watchdog['stopped']}"))
+    rows.append(("tracker frames with too few keypoints", str(record["frames_not_solved"])))
+    for stage, label in (("pose_update", "pose update (keypoints to q, root)"),
+                         ("field_query", "the person's field at the points"), ("control_step", "rest of the control step"),
+                         ("perception_to_velocity", "perception to joint velocity")):
+        rows.append((f"{label}, ms (median / p95)", f"{timing[stage]['median']} / {timing[stage]['p95']}"))
+    return "| | |\n|---|---|\n" + "".join(f"| {a} | {b} |\n" for a, b in rows)
+
+
+def plot_distances(trace: list[dict], config: HandoverExperimentConfig, path: Path) -> None:
+    """The closest exact distance of each point group to the person over time, the keep-out level, the phases
+    and the watchdog's stops."""
+    from redsdf.experiments.report import _figure, _save
+
+    plt, figure, axes = _figure(1, 1, (7.5, 3.2))
+    axis = axes[0][0]
+    t = np.array([r["t"] for r in trace])
+    for group, colour in (("arm", "tab:blue"), ("gripper", "tab:orange"), ("left", "tab:green")):
+        axis.plot(t, [100 * r[f"{group}_exact"] for r in trace], color=colour, label=f"{group} (exact)")
+    axis.axhline(100 * config.keep_out, color="tab:red", linestyle="--", label=f"{100 * config.keep_out:.0f} cm level")
+    final = [r["t"] for r in trace if r["phase"] == "final"]
+    if final:
+        axis.axvspan(final[0], final[-1], color="0.9", label="final approach")
+    stopped = t[[r["state"] != "tracking" for r in trace]]
+    if len(stopped):
+        axis.scatter(stopped, np.zeros(len(stopped)), marker="|", color="black", label="watchdog: braking/stopped")
+    axis.set_xlabel("time (s)")
+    axis.set_ylabel("closest distance to the person (cm)")
+    axis.legend(fontsize=7, loc="upper right")
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    _save(plt, figure, path)
+
+
+def level_set_picture(scene: HandoverScene, config: HandoverExperimentConfig, record: dict, path: Path) -> None:
+    """The scene as it was when the final approach began, the person's keep-out level set as a red point cloud
+    (paper Fig. 1)."""
+    from redsdf.envs.bullet import project
+    from redsdf.experiments import report
+    from redsdf.pictures import level_set_points
+
+    env = scene.env
+    time_s = record["final_approach_s"] or config.task.episode_s / 2
+    q_human, root = env.pose_human(time_s)
+    field = scene.human_field
+    radius = float(getattr(field, "radius", None) or field.metadata["body"]["radius"])
+    local = level_set_points(field, field.centre, radius, q_human, level=config.keep_out,
+                             count=15000)
+    world = local @ root[:3, :3].T + root[:3, 3]
+    image, camera = env.robot.render(**SCENE_CAMERA)
+    pixels, _ = project(camera, world)
+    report.episode_strip([(time_s, image, pixels)], path, f"the person's {100 * config.keep_out:.0f} cm level set "
+                         f"({config.human_model})", colour="tab:red", size=1)

@@ -17,13 +17,15 @@ CSV_COLUMNS = ("method", "seed", "success", "collision", "final_error_m", "reach
 
 
 def write_csv(records: list[dict], path: Path, columns: tuple[str, ...] = CSV_COLUMNS) -> None:
-    """One row per episode, ``columns`` of its record plus the colliding links."""
+    """One row per record (an episode, a step), ``columns`` of it, plus the colliding links where records carry
+    a collision."""
     buffer = io.StringIO()
     writer = csv.writer(buffer)
-    writer.writerow(columns + ("collision_links",))
+    collisions = any("collision_detail" in r for r in records)
+    writer.writerow(columns + (("collision_links",) if collisions else ()))
     for r in records:
-        links = "+".join(r["collision_detail"]["links"]) if r["collision_detail"] else ""
-        writer.writerow([r[c] for c in columns] + [links])
+        links = ["+".join(r["collision_detail"]["links"]) if r.get("collision_detail") else ""] if collisions else []
+        writer.writerow([r[c] for c in columns] + links)
     write_text(path, buffer.getvalue())
 
 

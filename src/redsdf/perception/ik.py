@@ -37,7 +37,7 @@ class KeypointFitConfig:
     min_keypoints: int = 6  # confident keypoints a frame needs (the root alone has 6 unknowns)
     min_confidence: float = 0.3  # a keypoint below this confidence is not used
     iterations: int = 60  # from a cold start (the first frame, or after a gap)
-    warm_iterations: int = 4  # from the last frame's solution
+    warm_iterations: int = 1  # from the last frame's solution: as good as 4 when tracking at 30 Hz (README)
     tolerance: float = 1e-4  # stop when no problem's step is longer (radians and metres)
     huber: float = 0.05  # metres: residuals beyond this pull linearly
     posture_weight: float = 1e-3  # per rad^2, against the keypoints' m^2: a weak pull to the rest pose
