@@ -40,17 +40,17 @@ def test_handover_end_to_end_keeps_out_of_the_20_cm_level_set(tmp_path, capsys):
     code, out, err = run(capsys, "handover", "--out", tmp_path / "run", "--seconds", "6.5", "--quiet")
     assert code == 0, err
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())["summary"]
-    assert summary["handed_over"] and summary["contact"] is None
-    assert not summary["entered_keep_out_before_final"]
-    assert min(summary["approach_min_exact"].values()) >= 0.20
-    assert summary["points_of_interest"] == 132
-    assert summary["watchdog"]["braking"] > 0 and summary["watchdog"]["stopped"] > 0
+    assert summary["episodes"] == 1 and summary["handed_over"] == 1 and summary["contacts"] == 0
+    assert summary["entered_keep_out_before_final"] == 0 and summary["points_of_interest"] == 132
+    record = json.loads((tmp_path / "run" / "episodes.jsonl").read_text().splitlines()[0])
+    assert min(record["approach_min_exact"].values()) >= 0.20
+    assert record["watchdog"]["braking"] > 0 and record["watchdog"]["stopped"] > 0
     trace = (tmp_path / "run" / "trace.csv").read_text().splitlines()
     outage = [row for row in trace[1:] if 3.5 <= float(row.split(",")[0]) <= 3.8]  # the last frame: 3.17 s
     assert outage and all(",stopped," in row for row in outage), "no frames: the robot stands"
     for picture in ("approach_strip.png", "distances.png", "level_set.png"):
         assert (tmp_path / "run" / picture).stat().st_size > 10_000
-    assert "handed over | yes" in out
+    assert "object handed over | 1/1" in out
 
 
 def test_handover_refuses_bad_settings(tmp_path, capsys):

@@ -394,16 +394,18 @@ def cmd_hri(args) -> None:
 
 def cmd_handover(args) -> None:
     from redsdf.envs.handover import HandoverConfig
-    from redsdf.experiments.handover import HandoverExperimentConfig, TrackerConfig, format_report, run_and_report
+    from redsdf.experiments.handover import HandoverExperimentConfig, TrackerConfig, format_table, run_and_report
 
     outage = None if args.no_outage else tuple(args.outage)
     tracker = TrackerConfig(format=args.format, noise=args.noise, dropout=args.dropout, latency_s=args.latency,
                             outage=outage)
-    config = HandoverExperimentConfig(seed=args.seed, task=HandoverConfig(episode_s=args.seconds), tracker=tracker,
-                                      keep_out=args.keep_out, human_model=args.human_model, threads=args.threads)
-    record = run_and_report(config, args.out, pictures=not args.no_pictures, progress=not args.quiet)
-    print(format_report(record), end="")
-    print(f"summary, trace and pictures in {args.out}")
+    config = HandoverExperimentConfig(seed=args.seed, episodes=args.episodes, task=HandoverConfig(episode_s=args.seconds),
+                                      tracker=tracker, keep_out=args.keep_out, human_model=args.human_model,
+                                      threads=args.threads)
+    summary = run_and_report(config, args.out, workers=args.workers, pictures=not args.no_pictures,
+                             progress=not args.quiet)
+    print(format_table(summary), end="")
+    print(f"episodes, table, the first episode's trace and pictures in {args.out}")
 
 
 def cmd_track(args) -> None:
@@ -608,8 +610,12 @@ def build_parser() -> argparse.ArgumentParser:
     ho = commands.add_parser("handover", help="the handover of Fig. 1 in simulation: a simulated body tracker, the "
                              "keypoint IK, the person's field on the robot under a watchdog, TIAGo++ bringing an "
                              "object to the person's hand outside the 20 cm level set")
-    ho.add_argument("--out", required=True, help="folder for the summary, the per-step trace and the pictures")
-    ho.add_argument("--seed", type=int, default=0, help="the person's stance and reach, the tracker's noise")
+    ho.add_argument("--out", required=True, help="folder for the episodes, the table, the first episode's per-step "
+                    "trace and the pictures (an interrupted run there resumes)")
+    ho.add_argument("--seed", type=int, default=0, help="the first episode's seed: the person's stance and reach, "
+                    "the tracker's noise")
+    ho.add_argument("--episodes", type=int, default=1, help="episodes on seeds SEED, SEED + 1, ... (resumable)")
+    ho.add_argument("--workers", type=int, help="local processes (default: all cores, at most one per episode)")
     ho.add_argument("--seconds", type=float, default=10.0, help="episode length")
     ho.add_argument("--format", default="azure-kinect", choices=tuple(KEYPOINT_FORMATS), help="the tracker's keypoints")
     ho.add_argument("--noise", type=float, default=0.02, help="keypoint noise, metres per axis")

@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -63,9 +63,10 @@ class TrackerConfig:
 
 @dataclass
 class HandoverExperimentConfig:
-    """One handover episode; lengths in metres, speeds in m/s."""
+    """Handover episodes on seeds seed, seed + 1, ...; lengths in metres, speeds in m/s."""
 
     seed: int = 0
+    episodes: int = 1
     task: HandoverConfig = field(default_factory=HandoverConfig)
     motion: HandoverMotionConfig = field(default_factory=HandoverMotionConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -90,6 +91,12 @@ class HandoverExperimentConfig:
     self_model: str = "tiago-self-links"
     poi: PoIConfig = field(default_factory=PoIConfig)
     threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"need at least one episode, got {self.episodes}")
+        if not 0 <= self.final_keep_out <= self.keep_out or self.gripper_clearance < 0:
+            raise ValueError("need 0 <= final_keep_out <= keep_out and gripper_clearance >= 0")
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(asdict(self)))
@@ -279,16 +286,16 @@ class _Phases:
         return self._point if self.phase == "final" else approach
 
 
-def run_handover(config: HandoverExperimentConfig, scene: HandoverScene | None = None, observer=None,
-                 progress: bool = True) -> dict:
-    """One handover episode; returns its record with a per-step trace. ``observer(step, scene, q)`` is called
-    after every step (pictures)."""
+def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverScene | None = None, observer=None,
+                 progress: bool = False) -> dict:
+    """The episode of ``seed`` (the person and the tracker's noise); returns its record with a per-step trace.
+    ``observer(step, scene, q, row)`` is called after every step with that step's trace row (pictures)."""
     from tqdm.auto import tqdm
 
     scene = scene or HandoverScene(config)
     env, c = scene.env, config
-    clip = HandoverMotion(c.motion).clip(c.seed)
-    tracker = SimulatedTracker(c.tracker, env.human_body, c.seed)
+    clip = HandoverMotion(c.motion).clip(seed)
+    tracker = SimulatedTracker(c.tracker, env.human_body, seed)
     captures = list(tracker.capture_times(c.task.episode_s))
     q, _ = env.reset(clip)
     loop = scene.loop
@@ -327,7 +334,7 @@ def run_handover(config: HandoverExperimentConfig, scene: HandoverScene | None =
                       "hand_speed": float(np.linalg.norm(outcome.hand - hand) / c.task.dt), **distances})
         q = outcome.q
         if observer is not None:
-            observer(step + 1, scene, q)
+            observer(step + 1, scene, q, trace[-1])
         bar.update(1)
         hit = outcome.contacts.get("human") or outcome.contacts.get("self")
         if hit:
@@ -335,7 +342,7 @@ def run_handover(config: HandoverExperimentConfig, scene: HandoverScene | None =
             break
     bar.close()
     record = summarise(trace, c, phases.handed_over_s, contact, reasons, scene.point_count)
-    return {**record, "trace": trace}
+    return {"method": "handover", "seed": seed, **record, "trace": trace}
 
 
 def _estimator(fitter: KeypointFitter):
@@ -372,7 +379,7 @@ def summarise(trace: list[dict], config: HandoverExperimentConfig, handed_over_s
 
     loop_ms = [r["pose_ms"] + r["query_ms"] + r["control_ms"] for r in tracking if r["pose_ms"] > 0]
     return {
-        "seed": config.seed, "handed_over": handed_over_s is not None,
+        "handed_over": handed_over_s is not None,
         "handed_over_s": None if handed_over_s is None else round(handed_over_s, 3),
         "final_approach_s": next((r["t"] for r in final), None), "contact": contact,
         "steps": len(trace),
@@ -398,65 +405,150 @@ TRACE_COLUMNS = ("t", "phase", "state", "age_s", "pose_ms", "query_ms", "control
                  "arm_learned", "arm_exact", "gripper_learned", "gripper_exact", "left_learned", "left_exact")
 
 
-def run_and_report(config: HandoverExperimentConfig, out: str | os.PathLike, pictures: bool = True,
-                   progress: bool = True) -> dict:
-    """The episode and what it leaves in ``out``: summary.json, report.md, trace.csv and, with ``pictures``, the
-    person's keep-out level set as a red cloud in the scene (paper Fig. 1), a strip of the approach and the
-    distances over time. Returns the summary."""
-    from redsdf.atomic import write_text
-    from redsdf.envs.bullet import project
-    from redsdf.experiments import report
+@lru_cache(maxsize=1)
+def _scene(setup: str) -> HandoverScene:
+    """A worker process's scene, made once per set-up (a JSON string)."""
+    return HandoverScene(_config(setup))
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    scene = HandoverScene(config)
-    frames, shown = [], {round(t * config.task.control_hz) for t in (0.5, 2.0, 3.5, 4.5, 6.0, 9.0)}
 
-    def observe(step: int, scene: HandoverScene, q: np.ndarray) -> None:
-        if pictures and step in shown:
-            image, camera = scene.env.robot.render(**SCENE_CAMERA)
-            pixels, _ = project(camera, scene.kinematics(q)["both"][0].numpy())
-            frames.append((step * config.task.dt, image, pixels))
+def _config(setup: str) -> HandoverExperimentConfig:
+    values = json.loads(setup)
+    return HandoverExperimentConfig(
+        task=HandoverConfig(**values.pop("task")), motion=HandoverMotionConfig(**values.pop("motion")),
+        tracker=TrackerConfig(**values.pop("tracker")),
+        fit=KeypointFitConfig(**values.pop("fit")), watchdog=WatchdogConfig(**values.pop("watchdog")),
+        repulsion=RepulsionConfig(**values.pop("repulsion")), close_repulsion=RepulsionConfig(**values.pop(
+            "close_repulsion")), self_repulsion=RepulsionConfig(**values.pop("self_repulsion")),
+        poi=PoIConfig(**values.pop("poi")), **values)
 
-    start = time.perf_counter()
-    record = run_handover(config, scene, observer=observe, progress=progress)
-    record["wall_s"] = round(time.perf_counter() - start, 2)
-    trace = record.pop("trace")
-    report.write_csv(trace, out / "trace.csv", columns=TRACE_COLUMNS)
-    write_text(out / "summary.json", json.dumps({"config": config.to_dict(), "summary": record}, indent=1))
-    write_text(out / "report.md", format_report(record))
-    if pictures:
-        report.episode_strip(frames, out / "approach_strip.png", f"handover, seed {config.seed}: points of interest "
-                             "in blue")
-        plot_distances(trace, config, out / "distances.png")
-        level_set_picture(scene, config, record, out / "level_set.png")
-    scene.env.close()
+
+def _setup(config: HandoverExperimentConfig) -> str:
+    """What every episode shares, as a JSON string: all of the config but the seeds and their number."""
+    values = config.to_dict()
+    values.pop("seed"), values.pop("episodes")
+    return json.dumps(values, sort_keys=True)
+
+
+def handover_episode(setup: str, method: str, seed: int, trace: bool) -> dict:
+    """One episode for the runner (``experiments.runner.run_episodes``): its record, the trace if asked."""
+    record = run_handover(_config(setup), seed, _scene(setup))
+    if not trace:
+        record.pop("trace")
     return record
 
 
-def format_report(record: dict) -> str:
-    """The episode's numbers as Markdown."""
-    timing = record["timing_ms"]
-    rows = [("handed over", f"{'yes, at ' + str(record['handed_over_s']) + ' s' if record['handed_over'] else 'no'}"),
-            ("final approach from", f"{record['final_approach_s']} s"),
-            ("contact with the person or itself", record["contact"] or "none"),
-            ("points of interest", str(record["points_of_interest"])),
-            (f"a point inside the {100 * record['keep_out']:.0f} cm level set before the final approach",
-             "yes" if record["entered_keep_out_before_final"] else "no")]
-    for key, label in (("approach_min_exact", "closest before the final approach (exact, true pose)"),
-                       ("approach_min_learned", "closest before the final approach (learned field, true pose)"),
-                       ("final_min_exact", "closest in the final approach (exact)"),
-                       ("retreat_min_exact", "closest while retreating (exact)")):
-        rows.append((label, ", ".join(f"{g} {100 * v:.1f} cm" for g, v in record[key].items())))
-    watchdog = record["watchdog"]
-    rows.append(("control steps tracking / braking / stopped",
-                 f"{watchdog['tracking']} / {watchdog['braking']} / {watchdog['stopped']}"))
-    rows.append(("tracker frames with too few keypoints", str(record["frames_not_solved"])))
-    for stage, label in (("pose_update", "pose update (keypoints to q, root)"),
-                         ("field_query", "the person's field at the points"), ("control_step", "rest of the control step"),
+def run_and_report(config: HandoverExperimentConfig, out: str | os.PathLike, workers: int | None = None,
+                   pictures: bool = True, progress: bool = True) -> dict:
+    """The episodes and what they leave in ``out``: episodes.jsonl (resumable) and .csv, summary.json, table.md,
+    the first episode's trace.csv and, with ``pictures``, its approach strip, distances over time and the
+    person's keep-out level set as a red cloud in the scene (paper Fig. 1). Returns the summary."""
+    from redsdf.atomic import write_text
+    from redsdf.experiments import report
+    from redsdf.experiments.runner import run_episodes
+
+    out = Path(out)
+    seeds = list(range(config.seed, config.seed + config.episodes))
+    records = run_episodes(handover_episode, _setup(config), ["handover"], seeds, out,
+                           workers=workers or min(os.cpu_count() or 1, config.episodes), progress=progress)
+    first = next(r for r in records if r["seed"] == config.seed)
+    report.write_csv(first["trace"], out / "trace.csv", columns=TRACE_COLUMNS)
+    summary = summarise_episodes(records, config)
+    table = format_table(summary)
+    report.write_csv(records, out / "episodes.csv", columns=EPISODE_COLUMNS)
+    report.write_summary(summary, table, out, config.to_dict())
+    if pictures:
+        plot_distances(first["trace"], config, out / "distances.png")
+        picture_episode(config, out)
+    return summary
+
+
+EPISODE_COLUMNS = ("seed", "handed_over", "handed_over_s", "final_approach_s", "contact",
+                   "entered_keep_out_before_final", "frames_not_solved", "steps")
+
+
+def summarise_episodes(records: list[dict], config: HandoverExperimentConfig) -> dict:
+    """Over the episodes: how many handed the object over, touched, or let a point into the keep-out level set
+    before the final approach; the closest approach before it; the time to hand over; each stage's time (the
+    median of the episodes' medians)."""
+    from redsdf.experiments.runner import mean_ci
+
+    count = len(records)
+    closest = [min(r["approach_min_exact"].values()) for r in records]
+    times = [r["handed_over_s"] for r in records if r["handed_over"]]
+    timing = {stage: {q: round(float(np.median([r["timing_ms"][stage][q] for r in records
+                                                  if r["timing_ms"][stage][q] is not None])), 3)
+                      for q in ("median", "p95")} for stage in records[0]["timing_ms"]}
+    return {"episodes": count, "handed_over": sum(r["handed_over"] for r in records),
+            "contacts": sum(r["contact"] is not None for r in records),
+            "entered_keep_out_before_final": sum(r["entered_keep_out_before_final"] for r in records),
+            "closest_before_final_m": {"min": round(min(closest), 4), "median": round(float(np.median(closest)), 4)},
+            "handed_over_s": {"median": round(float(np.median(times)), 3) if times else None,
+                              "mean_ci": [round(v, 3) for v in mean_ci(times)] if times else None},
+            "watchdog_steps": {s: int(sum(r["watchdog"][s] for r in records)) for s in ("tracking", "braking",
+                                                                                        "stopped")},
+            "keep_out": config.keep_out, "points_of_interest": records[0]["points_of_interest"],
+            "timing_ms": timing}
+
+
+def format_table(summary: dict) -> str:
+    """The episodes' numbers as Markdown."""
+    n, timing = summary["episodes"], summary["timing_ms"]
+    closest = summary["closest_before_final_m"]
+    rows = [("episodes", str(n)),
+            ("object handed over", f"{summary['handed_over']}/{n}"),
+            ("contact with the person or itself", f"{summary['contacts']}/{n}"),
+            (f"a point inside the {100 * summary['keep_out']:.0f} cm level set before the final approach (exact "
+             "distance, true pose)", f"{summary['entered_keep_out_before_final']}/{n}"),
+            ("closest point of interest before the final approach: min / median (cm)",
+             f"{100 * closest['min']:.1f} / {100 * closest['median']:.1f}"),
+            ("time to hand over: median (s)", str(summary["handed_over_s"]["median"])),
+            ("control steps tracking / braking / stopped", " / ".join(str(v) for v in
+                                                                      summary["watchdog_steps"].values())),
+            ("points of interest", str(summary["points_of_interest"]))]
+    for stage, label in (("pose_update", "pose update (keypoints to the person's q and pose)"),
+                         ("field_query", "the person's field at the points of interest"),
+                         ("control_step", "the rest of the control step"),
                          ("perception_to_velocity", "perception to joint velocity")):
-        rows.append((f"{label}, ms (median / p95)", f"{timing[stage]['median']} / {timing[stage]['p95']}"))
+        rows.append((f"{label}, ms, 1 thread: median / p95", f"{timing[stage]['median']} / {timing[stage]['p95']}"))
     return "| | |\n|---|---|\n" + "".join(f"| {a} | {b} |\n" for a, b in rows)
+
+
+def picture_episode(config: HandoverExperimentConfig, out: Path) -> None:
+    """The first episode again in this process, with pictures: a strip of the approach and, when the final
+    approach begins, the scene with the person's keep-out level set (as perceived) as a red cloud."""
+    from redsdf.envs.bullet import project
+    from redsdf.experiments import report
+
+    scene = _scene(_setup(config))
+    frames, shown, level = [], {round(t * config.task.control_hz) for t in (0.5, 2.0, 3.5, 4.5, 6.0, 9.0)}, []
+
+    def observe(step: int, scene: HandoverScene, q: np.ndarray, row: dict) -> None:
+        if step in shown:
+            image, camera = scene.env.robot.render(**SCENE_CAMERA)
+            pixels, _ = project(camera, scene.kinematics(q)["both"][0].numpy())
+            frames.append((step * config.task.dt, image, pixels))
+        if not level and row["phase"] == "final" and scene.loop.estimate is not None:
+            level.append(_level_set_frame(scene, config, step * config.task.dt))
+
+    run_handover(config, config.seed, scene, observer=observe)
+    report.episode_strip(frames, out / "approach_strip.png", f"handover, seed {config.seed}: the points of interest "
+                         "in blue")
+    if level:
+        report.episode_strip(level, out / "level_set.png", f"{100 * config.keep_out:.0f} cm level set of the "
+                             f"perceived person ({config.human_model})", colour="tab:red", size=1)
+
+
+def _level_set_frame(scene: HandoverScene, config: HandoverExperimentConfig, time_s: float):
+    """(time, image, pixels) of the scene now with the keep-out level set of the person's estimate."""
+    from redsdf.envs.bullet import project
+    from redsdf.pictures import level_set_points
+
+    estimate, field = scene.loop.estimate, scene.human_field
+    radius = float(getattr(field, "radius", None) or field.metadata["body"]["radius"])
+    local = level_set_points(field, field.centre, radius, estimate.q, level=config.keep_out, count=15000)
+    world = local @ estimate.pose[:3, :3].T + estimate.pose[:3, 3]
+    image, camera = scene.env.robot.render(**SCENE_CAMERA)
+    return time_s, image, project(camera, world)[0]
 
 
 def plot_distances(trace: list[dict], config: HandoverExperimentConfig, path: Path) -> None:
@@ -482,24 +574,3 @@ def plot_distances(trace: list[dict], config: HandoverExperimentConfig, path: Pa
     axis.grid(alpha=0.3)
     figure.tight_layout()
     _save(plt, figure, path)
-
-
-def level_set_picture(scene: HandoverScene, config: HandoverExperimentConfig, record: dict, path: Path) -> None:
-    """The scene as it was when the final approach began, the person's keep-out level set as a red point cloud
-    (paper Fig. 1)."""
-    from redsdf.envs.bullet import project
-    from redsdf.experiments import report
-    from redsdf.pictures import level_set_points
-
-    env = scene.env
-    time_s = record["final_approach_s"] or config.task.episode_s / 2
-    q_human, root = env.pose_human(time_s)
-    field = scene.human_field
-    radius = float(getattr(field, "radius", None) or field.metadata["body"]["radius"])
-    local = level_set_points(field, field.centre, radius, q_human, level=config.keep_out,
-                             count=15000)
-    world = local @ root[:3, :3].T + root[:3, 3]
-    image, camera = env.robot.render(**SCENE_CAMERA)
-    pixels, _ = project(camera, world)
-    report.episode_strip([(time_s, image, pixels)], path, f"the person's {100 * config.keep_out:.0f} cm level set "
-                         f"({config.human_model})", colour="tab:red", size=1)
