@@ -20,6 +20,17 @@ def box_body() -> Body:
     return Body("box", (trimesh.creation.box(extents=(0.4, 0.2, 0.1)),))
 
 
+def assert_imports_none(modules: tuple[str, ...], forbidden: tuple[str, ...]) -> None:
+    """Importing ``modules`` in a fresh interpreter loads none of ``forbidden`` (the layering of the package)."""
+    import subprocess
+    import sys
+
+    code = (f"import sys; import {', '.join(modules)}; "
+            f"print([m for m in {forbidden!r} if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", f"importing {modules} loaded {out.strip()}"
+
+
 def assert_close(actual, expected, atol, what=""):
     """assert_allclose that reports the largest difference and where it is."""
     actual, expected = np.asarray(actual), np.asarray(expected)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import assert_close
+from conftest import assert_close, assert_imports_none
 from redsdf.control.apf import (PID, Controller, Obstacle, PIDConfig, RepulsionConfig, energy, rescale_to_limits,
                                 repulsive_velocity)
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
@@ -158,14 +158,8 @@ def test_obstacle_joints_must_match_the_field():
 
 def test_control_knows_no_simulator():
     """control/ reads the Field contract and geometry only: no pybullet, no environment, no pictures."""
-    import subprocess
-    import sys
-
-    code = ("import sys, redsdf.control.apf, redsdf.control.poi; "
-            "print([m for m in ('pybullet', 'redsdf.envs', 'redsdf.experiments', 'matplotlib') "
-            "if m in sys.modules])")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "[]", out
+    assert_imports_none(("redsdf.control.apf", "redsdf.control.poi", "redsdf.control.loop"),
+                        ("pybullet", "redsdf.envs", "redsdf.experiments", "redsdf.perception", "matplotlib"))
 
 
 class _CountingBall(Ball):

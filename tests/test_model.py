@@ -10,7 +10,7 @@ import torch
 from redsdf.errors import CheckpointError, InputError
 from redsdf.loss import LossConfig, normal_terms, redsdf_loss, tangent_part
 from redsdf.model import LearnedField, ReDSDFConfig, ReDSDFNet, checkpoint
-from conftest import assert_close
+from conftest import assert_close, assert_imports_none
 
 SMALL = ReDSDFConfig(hidden=32, layers=3, branch=8, branch_from=2)
 
@@ -182,12 +182,7 @@ def test_checkpoint_errors(tmp_path):
 
 
 def test_model_stage_imports_no_simulator_or_plotting():
-    import subprocess
-
-    code = ("import sys, redsdf, redsdf.model, redsdf.loss, redsdf.train; "
-            "bad = [m for m in ('pybullet', 'open3d', 'matplotlib') if m in sys.modules]; print(bad)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "[]", out
+    assert_imports_none(("redsdf", "redsdf.model", "redsdf.loss", "redsdf.train"), ("pybullet", "open3d", "matplotlib"))
 
 
 def test_signed_normal_term_sees_the_sign_that_the_papers_ignores():

@@ -7,12 +7,9 @@ import json
 import numpy as np
 import pytest
 import torch
-import trimesh
-
-from conftest import assert_close
+from conftest import assert_close, assert_imports_none
 from redsdf.errors import InputError
 from redsdf.geometry.articulated import load_articulated
-from redsdf.geometry.bodies import Body
 from redsdf.motion.pick_place import PickPlaceGenerator
 from redsdf.perception.ik import BodyPoints, KeypointFitConfig, KeypointFitter, pose_error
 from redsdf.perception.keypoints import (FORMATS, LANDMARKS, MAPPINGS, Keypoints, landmarks_for, read_keypoints,
@@ -138,25 +135,11 @@ def test_a_frame_with_too_few_keypoints_is_reported_not_guessed(human, motion):
         fitter.fit(truth[2:3], confidence[2:3])
 
 
-def _scene_cloud(human, q, root, seed):
-    """What a depth camera 1.6 m in front of the person sees: the person, the floor and a box beside them."""
-    from redsdf.surface import depth_camera_points
-
-    parts = [m.copy().apply_transform(root) for m in human.posed(q).parts]
-    floor = trimesh.creation.box(extents=(4.0, 4.0, 0.02))
-    floor.apply_translation((root[0, 3], root[1, 3], -0.01))
-    box = trimesh.creation.box(extents=(0.4, 0.4, 0.7))
-    box.apply_translation(root[:3, 3] + root[:3, :3] @ np.array([0.2, 0.55, -0.7]))
-    eye = root[:3, 3] + root[:3, :3] @ np.array([1.6, 0.0, 0.2])
-    return depth_camera_points(Body("scene", tuple(parts + [floor, box])), eye, root[:3, 3], fov_deg=70,
-                               resolution=100, depth_noise=0.003, seed=seed)
-
-
 def test_the_depth_cloud_refinement_lowers_the_keypoint_solutions_error(human, motion):
     """From the keypoint solution at 2 cm noise, the observed points pulled onto the learned field's 0-level (the
     floor and a box in view) bring the body's surface closer to the truth."""
     import redsdf
-    from redsdf.perception.refine import refine_on_cloud
+    from redsdf.perception.refine import refine_on_cloud, synthetic_cloud
 
     field = redsdf.load("human-motion-links").with_limits(human.limits)
     fitter = KeypointFitter(human, FORMATS["coco17"], "coco17")
@@ -167,7 +150,7 @@ def test_the_depth_cloud_refinement_lowers_the_keypoint_solutions_error(human, m
         q, root = motion.q[frame].astype(np.float64), motion.root[frame].astype(np.float64)
         truth = fitter.landmark_positions(q[None], root[None])
         q_kp, root_kp, _ = fitter.fit(truth + rng.normal(0.0, 0.02, truth.shape))
-        cloud = _scene_cloud(human, q, root, seed=frame)
+        cloud = synthetic_cloud(human, q, root, seed=frame)
         fit = refine_on_cloud(field, cloud, q_kp[0], root_kp[0])
         before.append(pose_error(human, q_kp, root_kp, q[None], root[None], surface)[0])
         after.append(pose_error(human, fit.q[None], fit.root[None], q[None], root[None], surface)[0])
@@ -183,3 +166,9 @@ def test_refinement_refuses_a_cloud_that_misses_the_person(human):
     far = np.random.default_rng(0).normal(size=(200, 3)) * 0.1 + 10.0
     with pytest.raises(InputError, match="same frame"):
         refine_on_cloud(field, far, human.default_q, np.eye(4))
+
+
+def test_perception_knows_no_simulator_and_no_controller():
+    """perception/ reads geometry and the Field contract: no pybullet, no control, no environment."""
+    assert_imports_none(("redsdf.perception.ik", "redsdf.perception.refine", "redsdf.perception.rosbag"),
+                        ("pybullet", "redsdf.envs", "redsdf.control", "redsdf.experiments", "matplotlib"))

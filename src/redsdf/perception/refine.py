@@ -150,3 +150,27 @@ def _deviation(state, start) -> torch.Tensor:
     q, rotation, translation = state
     q0, r0, t0 = start
     return torch.cat([translation - t0, _vee((rotation @ r0.T)[None])[0], q - q0])
+
+
+def synthetic_cloud(body, q: np.ndarray, root: np.ndarray, distance: float = 1.6, resolution: int = 100,
+                    depth_noise: float = 0.003, clutter: bool = True, seed: int = 0) -> np.ndarray:
+    """(N, 3) metres, world frame: what one depth camera ``distance`` metres in front of a person at (q (J,),
+    root (4, 4)) sees, 20 cm above the pelvis, looking at it (70 degrees, ``resolution`` pixels square, Gaussian
+    noise along each ray); with ``clutter`` also the floor and a box beside the person, the outliers a real cloud
+    holds. For checking a refinement against a known pose."""
+    import trimesh
+
+    from redsdf.geometry.bodies import Body
+    from redsdf.surface import depth_camera_points
+
+    root = np.asarray(root, dtype=np.float64)
+    parts = [m.copy().apply_transform(root) for m in body.posed(q).parts]
+    if clutter:
+        floor = trimesh.creation.box(extents=(4.0, 4.0, 0.02))
+        floor.apply_translation((root[0, 3], root[1, 3], -0.01))
+        box = trimesh.creation.box(extents=(0.4, 0.4, 0.7))
+        box.apply_translation(root[:3, 3] + root[:3, :3] @ np.array([0.2, 0.55, -0.7]))
+        parts += [floor, box]
+    eye = root[:3, 3] + root[:3, :3] @ np.array([distance, 0.0, 0.2])
+    return depth_camera_points(Body("scene", tuple(parts)), eye, root[:3, 3], fov_deg=70, resolution=resolution,
+                               depth_noise=depth_noise, seed=seed)
