@@ -80,7 +80,7 @@ class BodyPoints:
 
         links, offsets = [], []
         for k, (name, link) in enumerate(zip(body.link_names, body.links)):
-            samples, _ = trimesh.sample.sample_surface_even(link.as_mesh(), per_link, seed=seed + k)
+            samples, _ = trimesh.sample.sample_surface(link.as_mesh(), per_link, seed=seed + k)
             links += [name] * len(samples)
             offsets.append(samples)
         return cls(body, links, np.concatenate(offsets))

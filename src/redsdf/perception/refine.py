@@ -32,7 +32,8 @@ class CloudFitConfig:
     # (graduated non-convexity: a start off by centimetres is pulled in before the loss turns narrow)
     anneal_every: int = 3
     inlier_distance: float = 0.05  # points farther than this from the 0-level are not the person's
-    start_weight: float = 1e-3  # per rad^2 (m^2 for the root), against the mean squared residual: the start's pull
+    start_weight: float = 1e-6  # per rad^2 (m^2 for the root), against the mean squared residual: the start's pull
+    # (10 frames of benchmarks/bench_perception.py: 1e-3 left 19 mm of pose error, 1e-6 3 mm)
     max_points: int = 3000  # a cloud larger than this is subsampled (evenly, seeded)
     seed: int = 0
 
