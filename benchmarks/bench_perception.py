@@ -24,14 +24,19 @@ import numpy as np
 import torch
 
 
-def keypoint_fits(human, clips, frames_per_clip: int) -> dict:
-    from redsdf.perception.ik import BodyPoints, KeypointFitter, pose_error
+def keypoint_fits(human, clips, frames_per_clip: int, warm_iterations: int | None = None) -> dict:
+    from dataclasses import replace
+
+    from redsdf.perception.ik import BodyPoints, KeypointFitConfig, KeypointFitter, pose_error
     from redsdf.perception.keypoints import FORMATS, Keypoints
 
     surface = BodyPoints.surface(human, per_link=32)
+    config = KeypointFitConfig()
+    if warm_iterations is not None:
+        config = replace(config, warm_iterations=warm_iterations)
     results = {}
     for fmt, names in FORMATS.items():
-        fitter = KeypointFitter(human, names, fmt)
+        fitter = KeypointFitter(human, names, fmt, config)
         cold, tracked, cold_pose, tracked_pose, update_ms = [], [], [], [], []
         for k, clip in enumerate(clips):
             q, root = clip.q[:frames_per_clip].astype(np.float64), clip.root[:frames_per_clip].astype(np.float64)
@@ -111,6 +116,10 @@ def main() -> None:
     parser.add_argument("--clips", type=int, default=5, help="held-out pick-and-place clips (seeds 2000000 up)")
     parser.add_argument("--frames", type=int, default=300, help="frames tracked per clip (10 s at 30 Hz)")
     parser.add_argument("--refinements", type=int, default=10, help="single frames refined on a depth cloud")
+    parser.add_argument("--warm-iterations", type=int, help="Levenberg-Marquardt iterations per tracked frame "
+                        "(default: KeypointFitConfig's)")
+    parser.add_argument("--parts", nargs="+", default=["fits", "refinement", "loop"],
+                        choices=("fits", "refinement", "loop"), help="which measurements to run")
     parser.add_argument("--json", help="write the results here too")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -120,23 +129,26 @@ def main() -> None:
     human = load_articulated("human")
     generator = PickPlaceGenerator(body=human)
     clips = [generator.clip(2000000 + k) for k in range(args.clips)]
-    results = {"fits": keypoint_fits(human, clips, args.frames), "refinement": refinements(human, clips,
-                                                                                            args.refinements),
-               "loop": loop_latency()}
-    print("| format | keypoints | clean, cold: mean / p95 (mm) | pose (mm) | 2 cm noise, 20 % missing, tracked: "
-          "mean / p95 (mm) | pose (mm) | warm update (ms) |")
-    print("|---|---|---|---|---|---|---|")
-    for fmt, r in results["fits"].items():
-        print(f"| {fmt} | {r['keypoints']} | {r['clean_cold_mean_mm']} / {r['clean_cold_p95_mm']} | "
-              f"{r['clean_cold_pose_mm']} | {r['noisy_tracked_mean_mm']} / {r['noisy_tracked_p95_mm']} | "
-              f"{r['noisy_tracked_pose_mm']} | {r['warm_update_ms']} |")
-    r = results["refinement"]
-    print(f"\nrefinement on {r['frames']} frames ({r['cloud_points_median']} points each): pose error "
-          f"{r['keypoint_pose_mm']} mm (keypoints) -> {r['refined_pose_mm']} mm, lower in {r['lowered_in']}; "
-          f"{r['seconds_median']} s per frame")
-    print("\n| stage | median (ms) | p95 (ms) |\n|---|---|---|")
-    for stage, values in results["loop"]["timing_ms"].items():
-        print(f"| {stage} | {values['median']} | {values['p95']} |")
+    results = {}
+    if "fits" in args.parts:
+        results["fits"] = keypoint_fits(human, clips, args.frames, args.warm_iterations)
+        print("| format | keypoints | clean, cold: mean / p95 (mm) | pose (mm) | 2 cm noise, 20 % missing, tracked: "
+              "mean / p95 (mm) | pose (mm) | warm update (ms) |")
+        print("|---|---|---|---|---|---|---|")
+        for fmt, r in results["fits"].items():
+            print(f"| {fmt} | {r['keypoints']} | {r['clean_cold_mean_mm']} / {r['clean_cold_p95_mm']} | "
+                  f"{r['clean_cold_pose_mm']} | {r['noisy_tracked_mean_mm']} / {r['noisy_tracked_p95_mm']} | "
+                  f"{r['noisy_tracked_pose_mm']} | {r['warm_update_ms']} |")
+    if "refinement" in args.parts:
+        r = results["refinement"] = refinements(human, clips, args.refinements)
+        print(f"\nrefinement on {r['frames']} frames ({r['cloud_points_median']} points each): pose error "
+              f"{r['keypoint_pose_mm']} mm (keypoints) -> {r['refined_pose_mm']} mm, lower in {r['lowered_in']}; "
+              f"{r['seconds_median']} s per frame")
+    if "loop" in args.parts:
+        results["loop"] = loop_latency()
+        print("\n| stage | median (ms) | p95 (ms) |\n|---|---|---|")
+        for stage, values in results["loop"]["timing_ms"].items():
+            print(f"| {stage} | {values['median']} | {values['p95']} |")
     if args.json:
         from redsdf.atomic import write_text
 

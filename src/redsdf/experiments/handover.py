@@ -400,7 +400,7 @@ def summarise(trace: list[dict], config: HandoverExperimentConfig, handed_over_s
     }
 
 
-SCENE_CAMERA = {"eye": (0.55, -2.3, 1.55), "look_at": (0.75, -0.3, 0.95), "fov": 45.0}
+SCENE_CAMERA = {"eye": (0.45, -1.95, 1.45), "look_at": (0.72, -0.32, 1.0), "fov": 45.0}
 TRACE_COLUMNS = ("t", "phase", "state", "age_s", "pose_ms", "query_ms", "control_ms", "hand_error", "hand_speed",
                  "arm_learned", "arm_exact", "gripper_learned", "gripper_exact", "left_learned", "left_exact")
 
@@ -482,6 +482,9 @@ def summarise_episodes(records: list[dict], config: HandoverExperimentConfig) ->
             "contacts": sum(r["contact"] is not None for r in records),
             "entered_keep_out_before_final": sum(r["entered_keep_out_before_final"] for r in records),
             "closest_before_final_m": {"min": round(min(closest), 4), "median": round(float(np.median(closest)), 4)},
+            "closest_in_final_m": {g: {"min": round(min(r["final_min_exact"][g] for r in records), 4),
+                                       "median": round(float(np.median([r["final_min_exact"][g] for r in records])),
+                                                       4)} for g in ("gripper", "arm", "left")},
             "handed_over_s": {"median": round(float(np.median(times)), 3) if times else None,
                               "mean_ci": [round(v, 3) for v in mean_ci(times)] if times else None},
             "watchdog_steps": {s: int(sum(r["watchdog"][s] for r in records)) for s in ("tracking", "braking",
@@ -501,6 +504,8 @@ def format_table(summary: dict) -> str:
              "distance, true pose)", f"{summary['entered_keep_out_before_final']}/{n}"),
             ("closest point of interest before the final approach: min / median (cm)",
              f"{100 * closest['min']:.1f} / {100 * closest['median']:.1f}"),
+            ("closest in the final approach, gripper / rest of the right arm / left arm: min (cm)",
+             " / ".join(f"{100 * summary['closest_in_final_m'][g]['min']:.1f}" for g in ("gripper", "arm", "left"))),
             ("time to hand over: median (s)", str(summary["handed_over_s"]["median"])),
             ("control steps tracking / braking / stopped", " / ".join(str(v) for v in
                                                                       summary["watchdog_steps"].values())),
