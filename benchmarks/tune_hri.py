@@ -1,7 +1,7 @@
 """Tune the shared-workspace presets (kappa, v_bar for the person) per distance model on seeds disjoint from the
 evaluation's.
 
-    python benchmarks/tune_hri.py --out runs/hri-tune [--episodes 8] [--seed 100000]
+    python benchmarks/tune_hri.py --out runs/hri-tune [--episodes 8] [--seed 100000] [--drive D] [--combine C]
 
 Runs every (kappa, v_bar) of the grid below for the hands and redsdf distance models (and no avoidance) on the
 same seeded targets and generated clips, prints the table and the settings `choose_presets` picks: "task" the
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from redsdf.envs.hri import SharedWorkspaceConfig
 from redsdf.experiments.hri import HriExperimentConfig, format_table, run_experiment, summarise
 from redsdf.experiments.runner import choose_presets
 
@@ -26,9 +27,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--workers", type=int)
+    parser.add_argument("--drive", default=SharedWorkspaceConfig.drive, choices=("position+velocity", "velocity"))
+    parser.add_argument("--combine", default=HriExperimentConfig.combine, choices=("mean", "active"))
     args = parser.parse_args()
     methods = ("none",) + tuple(f"{d}:{k}:{v}" for d in ("hands", "redsdf") for k, v in GRID)
-    config = HriExperimentConfig(episodes=args.episodes, methods=methods, seed=args.seed)
+    config = HriExperimentConfig(episodes=args.episodes, methods=methods, seed=args.seed, combine=args.combine,
+                                 task=SharedWorkspaceConfig(drive=args.drive))
     summary = summarise(run_experiment(config, args.out, workers=args.workers))
     print(format_table(summary))
     print(json.dumps(choose_presets(summary, score="targets"), indent=1))

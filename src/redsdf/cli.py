@@ -383,8 +383,8 @@ def cmd_hri(args) -> None:
 
     methods = tuple(m for group in args.methods for m in group.split(",") if m)
     config = HriExperimentConfig(episodes=args.episodes, seed=args.seed, self_model=args.self_model,
-                                 human_model=args.human_model, clips=args.clips,
-                                 task=SharedWorkspaceConfig(episode_s=args.episode_seconds),
+                                 human_model=args.human_model, clips=args.clips, combine=args.combine,
+                                 task=SharedWorkspaceConfig(episode_s=args.episode_seconds, drive=args.drive),
                                  **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                            pictures=not args.no_pictures)
@@ -584,7 +584,9 @@ def build_parser() -> argparse.ArgumentParser:
     wb.add_argument("--quiet", action="store_true", help="no progress bar")
     wb.set_defaults(run=cmd_wbc)
 
+    from redsdf.envs.hri import SharedWorkspaceConfig
     from redsdf.experiments.hri import METHODS as HRI_METHODS
+    from redsdf.experiments.hri import HriExperimentConfig
 
     hr = commands.add_parser("hri", help="the shared workspace: TIAGo++ reaches 9 targets beside a person doing "
                              "pick-and-place, every method on the same targets and clips, the paper's Table I (bottom)")
@@ -599,6 +601,12 @@ def build_parser() -> argparse.ArgumentParser:
     hr.add_argument("--self-model", default="tiago-self-links", help="the TIAGo++ self-collision model")
     hr.add_argument("--human-model", default="human-motion-links", help="the person's field of the redsdf methods")
     hr.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
+    hr.add_argument("--drive", choices=("position+velocity", "velocity"),
+                    default=SharedWorkspaceConfig.drive, help="how pybullet's motors follow the command: position "
+                    "targets with the velocity (1.2 times the command) or velocity control (exactly)")
+    hr.add_argument("--combine", choices=("mean", "active"), default=HriExperimentConfig.combine,
+                    help="a point's pushes over the person, the table and the body: their mean (eq. 7) or the mean "
+                    "over those within kappa")
     hr.add_argument("--workers", type=int, help="local processes (default: all cores)")
     hr.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
     hr.add_argument("--no-pictures", action="store_true", help="only episodes and the table")

@@ -41,11 +41,15 @@ class SharedWorkspaceConfig(ControlLoopConfig):
     tucked_left: tuple[float, ...] = (0.0, np.pi / 2, np.pi / 2, np.pi / 2, 0.0, -1.41, 0.0)  # radians, held: the
     # authors', but for joint 6, whose -pi/2 lies outside its limit (+-1.414)
     human_start_s: float = 0.0  # where in the clip an episode starts
+    drive: str = "position+velocity"  # how the motors follow the command: pybullet's position control with the
+    # velocity too (the joints move at 1.2 times the command; issue 12's table), or its "velocity" control (1.00)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.targets < 1:
             raise ValueError(f"need at least one target, got {self.targets}")
+        if self.drive not in ("position+velocity", "velocity"):
+            raise ValueError(f"drive must be 'position+velocity' or 'velocity', got '{self.drive}'")
 
 
 @dataclass
@@ -129,8 +133,10 @@ class SharedWorkspaceEnv:
         on to the clip's frame at the new time."""
         q = self.robot.q()
         q_target = np.clip(q + np.asarray(qdot) * self.config.dt, self.lower, self.upper)
-        # the motors track the commanded velocity too: position targets alone lag it threefold (BulletRobot.step)
-        self.robot.step(q_target, (q_target - q) / self.config.dt)
+        if self.config.drive == "velocity":
+            self.robot.step_velocity((q_target - q) / self.config.dt)
+        else:  # the motors track the commanded velocity too: position targets alone lag it threefold
+            self.robot.step(q_target, (q_target - q) / self.config.dt)
         contacts = {"human": self.robot.contacts_with(self.human.names),
                     "table": self.robot.contacts_with({self.table: "table"}), "self": self.robot.contacts()}
         human = self.pose_human(self.time_s + self.config.dt)

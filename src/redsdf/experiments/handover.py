@@ -148,18 +148,7 @@ class HandoverScene:
         self.fitter = KeypointFitter(human, FORMATS[c.tracker.format], c.tracker.format, c.fit,
                                      limits=self.human_field.joint_limits)
         self.grasp = BodyPoints(human, ["right_hand"], GRASP_POINT[None])
-        link, offset = body.frame_offset(f"hand_{HAND}_grasping_frame")
-        arm_links = tuple(p.format(side=HAND) for p in c.poi.links if "palm" not in p)
-        groups = {"arm": on_links(body, arm_links, c.poi.per_arm - GRIPPER_POINTS, seed=c.poi.seed),
-                  "gripper": on_links(body, (f"hand_{HAND}_palm_link",), GRIPPER_POINTS, seed=c.poi.seed),
-                  "left": on_links(body, tuple(p.format(side="left") for p in c.poi.links), c.poi.per_arm,
-                                   seed=c.poi.seed)}
-        ends = np.cumsum([len(g) for g in groups.values()])
-        self.slices = {name: slice(end - len(g), end) for (name, g), end in zip(groups.items(), ends)}
-        right = _joined([groups["arm"], groups["gripper"]])
-        # the person's field is asked once for both arms' points, the self-collision model for the right arm's
-        self.points = {"hand": PointsOfInterest((link,), offset[None]), "right": right,
-                       "both": _joined([right, groups["left"]]), "left": groups["left"]}
+        self.points, self.slices = _points_of_interest(body, c.poi)
         self.kinematics = PointKinematics(body.chain, JOINTS, self.points, held=self.env.held)
         self_model = redsdf.load(c.self_model)
         held = dict(zip(LEFT_ARM, c.task.tucked_left))
@@ -226,6 +215,23 @@ class HandoverScene:
 
 
 GRIPPER_POINTS = 16  # of the right arm's 66 points of interest, those on the palm and its finger hull
+
+
+def _points_of_interest(body, poi: PoIConfig) -> tuple[dict[str, PointsOfInterest], dict[str, slice]]:
+    """The point groups the controllers ask for: the hand's grasping frame, the right arm's 66 points (its links,
+    then the gripper's), both arms' 132 (the person's field asks these at once) and the left arm's; and where
+    the arm, gripper and left-arm points sit in the 132."""
+    link, offset = body.frame_offset(f"hand_{HAND}_grasping_frame")
+    arm_links = tuple(p.format(side=HAND) for p in poi.links if "palm" not in p)
+    groups = {"arm": on_links(body, arm_links, poi.per_arm - GRIPPER_POINTS, seed=poi.seed),
+              "gripper": on_links(body, (f"hand_{HAND}_palm_link",), GRIPPER_POINTS, seed=poi.seed),
+              "left": on_links(body, tuple(p.format(side="left") for p in poi.links), poi.per_arm, seed=poi.seed)}
+    ends = np.cumsum([len(g) for g in groups.values()])
+    slices = {name: slice(end - len(g), end) for (name, g), end in zip(groups.items(), ends)}
+    right = _joined([groups["arm"], groups["gripper"]])
+    points = {"hand": PointsOfInterest((link,), offset[None]), "right": right,
+              "both": _joined([right, groups["left"]]), "left": groups["left"]}
+    return points, slices
 
 
 def _joined(groups: list[PointsOfInterest]) -> PointsOfInterest:

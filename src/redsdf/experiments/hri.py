@@ -66,8 +66,12 @@ class HriExperimentConfig:
     clips: str | None = None  # a folder of the user's clips (episode k plays clip k mod their number), or None:
     # one generated pick-and-place clip per episode, of the episode's seed
     threads: int = 1  # torch threads per worker; timings are reported for this many
+    combine: str = "mean"  # a point's pushes over its obstacles: "mean" over all of them (eq. 7; issue 12's table)
+    # or over those within their kappa ("active": the table and the body then do not dilute the person's push)
 
     def __post_init__(self) -> None:
+        if self.combine not in ("mean", "active"):
+            raise ValueError(f"combine must be 'mean' or 'active', got '{self.combine}'")
         if self.episodes < 1:
             raise ValueError(f"need at least one episode, got {self.episodes}")
         for method in self.methods:
@@ -81,8 +85,8 @@ class SharedWorkspaceControllers:
     """Builds the controller of any method, sharing the robot's points and the loaded models."""
 
     def __init__(self, env: SharedWorkspaceEnv, poi: PoIConfig, self_model: str, human_model: str,
-                 pid: PIDConfig | None = None):
-        self.env, self.self_model, self.human_model, self.pid = env, self_model, human_model, pid
+                 pid: PIDConfig | None = None, combine: str = "mean"):
+        self.env, self.self_model, self.human_model, self.pid, self.combine = env, self_model, human_model, pid, combine
         body = env.body
         chain = body.chain.restricted(list(body.link_names), JOINTS)
         self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
@@ -130,7 +134,8 @@ class SharedWorkspaceControllers:
         if distance != "none":
             obstacles.append(Obstacle("human", self.human_field(distance), "arm", repulsion=repulsion, moving=True))
         return Controller(self.kinematics, {HAND: "hand"}, obstacles, self.lower, self.upper, self.max_speed,
-                          repulsion=repulsion or PRESETS["redsdf"]["task"], pid=self.pid, dt=self.env.config.dt)
+                          repulsion=repulsion or PRESETS["redsdf"]["task"], pid=self.pid, dt=self.env.config.dt,
+                          combine=self.combine)
 
 
 @lru_cache(maxsize=2)
@@ -142,7 +147,7 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     torch.set_num_threads(values["threads"])
     env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
-                                           values["human_model"])
+                                           values["human_model"], combine=values.get("combine", "mean"))
 
 
 @lru_cache(maxsize=16)
@@ -155,6 +160,8 @@ def _setup(config: HriExperimentConfig, clips: dict) -> str:
     where the clips come from (``prepare_clips``), but not the number of episodes, so a run can grow."""
     values = config.to_dict()
     kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "threads", "seed")}
+    if values["combine"] != "mean":  # issue 12's runs hold no such key; they resume as they were
+        kept["combine"] = values["combine"]
     return json.dumps({**kept, "clips": clips}, sort_keys=True)
 
 
