@@ -261,6 +261,9 @@ class KeypointFitter:
         return q, rotation, translation
 
     def _solve(self, y, weights, start, iterations):
+        """Levenberg-Marquardt from ``start`` (q, rotation, translation of the previous frame, which the smoothing
+        then pulls towards) or, with None, from the rest pose aligned to the trunk: q (B, J), rotations
+        (B, 3, 3), translations (B, 3) and the residuals (B, K) metres, NaN where a keypoint was not used."""
         c = self.config
         q, rotation, translation = self._initial(y, weights) if start is None else (t.clone() for t in start)
         previous = None if start is None else (q.clone(), rotation.clone(), translation.clone())
