@@ -41,8 +41,8 @@ class SharedWorkspaceConfig(ControlLoopConfig):
     tucked_left: tuple[float, ...] = (0.0, np.pi / 2, np.pi / 2, np.pi / 2, 0.0, -1.41, 0.0)  # radians, held: the
     # authors', but for joint 6, whose -pi/2 lies outside its limit (+-1.414)
     human_start_s: float = 0.0  # where in the clip an episode starts
-    drive: str = "position+velocity"  # how the motors follow the command: pybullet's position control with the
-    # velocity too (the joints move at 1.2 times the command; issue 12's table), or its "velocity" control (1.00)
+    drive: str = "velocity"  # how the motors follow the command: pybullet's velocity control (the joints move at
+    # the command) or "position+velocity", position targets with the velocity (1.2 times it; issue 12's table)
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -34,10 +34,12 @@ DISTANCES = ("hands", "redsdf")
 # the person and (0.05, 1.5) for the table (field notes). Chosen by benchmarks/tune_hri.py on 6 episodes from
 # seed 100000 (the evaluation uses 0 up) with `choose_presets(score="targets")`: "task" the setting reaching the
 # most targets, "cautious" the best of the fewest collisions among those repelling at least as strongly; the
-# table is docs/hri_tuning.md.
+# tables are docs/hri_tuning.md. These are the presets of velocity control and the mean over active obstacles
+# (the defaults); with position targets and eq. 7's mean (issue 12's table) they were hands (0.25, 1.5) and
+# (0.25, 3.0), redsdf (0.25, 1.5) and (0.35, 1.5).
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
-    "hands": {"task": RepulsionConfig(kappa=0.25, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.25, v_bar=3.0)},
-    "redsdf": {"task": RepulsionConfig(kappa=0.25, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.35, v_bar=1.5)},
+    "hands": {"task": RepulsionConfig(kappa=0.10, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.10, v_bar=3.0)},
+    "redsdf": {"task": RepulsionConfig(kappa=0.10, v_bar=3.0), "cautious": RepulsionConfig(kappa=0.15, v_bar=3.0)},
 }
 TABLE_REPULSION = RepulsionConfig(kappa=0.05, v_bar=1.5)  # the authors' table field
 SELF_REPULSION = RepulsionConfig(kappa=0.05, v_bar=2.0)  # whole-body control's task preset (methods.PRESETS)
@@ -66,8 +68,8 @@ class HriExperimentConfig:
     clips: str | None = None  # a folder of the user's clips (episode k plays clip k mod their number), or None:
     # one generated pick-and-place clip per episode, of the episode's seed
     threads: int = 1  # torch threads per worker; timings are reported for this many
-    combine: str = "mean"  # a point's pushes over its obstacles: "mean" over all of them (eq. 7; issue 12's table)
-    # or over those within their kappa ("active": the table and the body then do not dilute the person's push)
+    combine: str = "active"  # a point's pushes over its obstacles: the mean over those within their kappa (the
+    # table and the body then do not dilute the person's push, nor it theirs) or "mean" over all (eq. 7; issue 12)
 
     def __post_init__(self) -> None:
         if self.combine not in ("mean", "active"):
@@ -85,7 +87,7 @@ class SharedWorkspaceControllers:
     """Builds the controller of any method, sharing the robot's points and the loaded models."""
 
     def __init__(self, env: SharedWorkspaceEnv, poi: PoIConfig, self_model: str, human_model: str,
-                 pid: PIDConfig | None = None, combine: str = "mean"):
+                 pid: PIDConfig | None = None, combine: str = "active"):
         self.env, self.self_model, self.human_model, self.pid, self.combine = env, self_model, human_model, pid, combine
         body = env.body
         chain = body.chain.restricted(list(body.link_names), JOINTS)
@@ -147,7 +149,7 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     torch.set_num_threads(values["threads"])
     env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
-                                           values["human_model"], combine=values.get("combine", "mean"))
+                                           values["human_model"], combine=values["combine"])
 
 
 @lru_cache(maxsize=16)
@@ -159,9 +161,7 @@ def _setup(config: HriExperimentConfig, clips: dict) -> str:
     """The set-up every episode of an experiment shares, as a JSON string: the task, the points, the models and
     where the clips come from (``prepare_clips``), but not the number of episodes, so a run can grow."""
     values = config.to_dict()
-    kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "threads", "seed")}
-    if values["combine"] != "mean":  # issue 12's runs hold no such key; they resume as they were
-        kept["combine"] = values["combine"]
+    kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "threads", "seed", "combine")}
     return json.dumps({**kept, "clips": clips}, sort_keys=True)
 
 
