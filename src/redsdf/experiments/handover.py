@@ -103,23 +103,34 @@ class HandoverExperimentConfig:
 
 
 class SimulatedTracker:
-    """Keypoints of the person as a tracker reports them: the format's landmarks at the true pose, with noise
-    and dropouts, seeded; frames every 1 / rate_hz, none during the outage."""
+    """A body tracker watching a clip: every 1 / rate_hz (none during the outage) it captures the format's
+    landmarks at the clip's true pose, with noise and dropouts, seeded, and delivers the frame ``latency_s``
+    later."""
 
-    def __init__(self, config: TrackerConfig, body, seed: int):
-        self.config = config
-        self.names = FORMATS[config.format]
+    def __init__(self, config: TrackerConfig, body, clip, seed: int, until_s: float):
         from redsdf.perception.keypoints import landmarks_for
 
+        self.config, self.clip = config, clip
+        self.names = FORMATS[config.format]
         self.landmarks = BodyPoints.landmarks(body, landmarks_for(self.names, config.format))
         self.rng = np.random.default_rng([seed, 21])
+        times = np.arange(0.0, until_s, 1.0 / config.rate_hz)
+        if config.outage is not None:
+            times = times[(times < config.outage[0]) | (times >= config.outage[1])]
+        self._captures = list(times)
+        self._pending: list[tuple[float, tuple[np.ndarray, np.ndarray]]] = []  # (capture time, frame) on the way
 
-    def capture_times(self, until_s: float) -> np.ndarray:
-        c = self.config
-        times = np.arange(0.0, until_s, 1.0 / c.rate_hz)
-        if c.outage is not None:
-            times = times[(times < c.outage[0]) | (times >= c.outage[1])]
-        return times
+    def arrived(self, now_s: float) -> list[tuple[float, tuple[np.ndarray, np.ndarray]]]:
+        """The frames delivered by ``now_s``, oldest first: (capture time s, (positions (K, 3) metres with NaN
+        where dropped, confidences (K,)))."""
+        while self._captures and self._captures[0] <= now_s + 1e-9:
+            stamp = self._captures.pop(0)
+            frame = self.clip.frame_at(stamp, loop=False)
+            self._pending.append((stamp, self.frame(self.clip.q[frame].astype(np.float64),
+                                                    self.clip.root[frame].astype(np.float64))))
+        due = [p for p in self._pending if p[0] + self.config.latency_s <= now_s + 1e-9]
+        self._pending = self._pending[len(due):]
+        return due
 
     def frame(self, q: np.ndarray, root: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (K, 3) metres (NaN where dropped) and confidences (K,) of one frame at pose (q, root)."""
@@ -301,28 +312,20 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
     scene = scene or HandoverScene(config)
     env, c = scene.env, config
     clip = HandoverMotion(c.motion).clip(seed)
-    tracker = SimulatedTracker(c.tracker, env.human_body, seed)
-    captures = list(tracker.capture_times(c.task.episode_s))
+    tracker = SimulatedTracker(c.tracker, env.human_body, clip, seed, c.task.episode_s)
     q, _ = env.reset(clip)
     loop = scene.loop
     loop.switch(scene.controllers["approach"])
     loop.reset()
     phases = _Phases(scene)
-    pending: list[tuple[float, float, tuple]] = []  # (arrival, capture time, frame): frames on their way
     trace, reasons, contact = [], {}, None
     bar = tqdm(total=c.task.steps, desc="handover", unit="step", disable=not progress, dynamic_ncols=True)
     for step in range(c.task.steps):
         now = step * c.task.dt
-        while captures and captures[0] <= now + 1e-9:  # a frame captured now, of the true pose now
-            stamp = captures.pop(0)
-            frame = clip.frame_at(stamp, loop=False)
-            pending.append((stamp + c.tracker.latency_s, stamp,
-                            tracker.frame(clip.q[frame].astype(np.float64), clip.root[frame].astype(np.float64))))
-        for arrival, stamp, frame in [p for p in pending if p[0] <= now + 1e-9]:
+        for stamp, frame in tracker.arrived(now):
             reason = loop.perceive(_estimator(scene.fitter), frame, stamp)
             if reason:
                 reasons[f"{stamp:.3f}"] = reason
-        pending = [p for p in pending if p[0] > now + 1e-9]
         hand = env.hand()
         target = phases.update(now, hand, loop.estimate) if loop.estimate is not None else hand
         loop.switch(scene.controllers[phases.phase])
