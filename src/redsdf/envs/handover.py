@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig, PosedBody
-from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig
+from redsdf.envs.hri import HAND, JOINTS, SharedWorkspaceConfig, held_joints
 from redsdf.geometry.articulated import ArticulatedBody, load_articulated
 from redsdf.motion.clip import Clip
 
@@ -66,10 +66,7 @@ class HandoverEnv:
 
     @property
     def held(self) -> dict[str, float]:
-        """Joints the task holds: the tucked left arm and the head looking ahead."""
-        values = dict(zip(LEFT_ARM, self.config.tucked_left))
-        values.update({n: 0.0 for n in self.body.joint_names if n.startswith("head_")})
-        return values
+        return held_joints(self.body, self.config.tucked_left)
 
     def reset(self, clip: Clip) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """The start pose and the person at the clip's start: q (8,) and the person's (q, pose)."""

@@ -21,6 +21,14 @@ LEFT_ARM = tuple(f"arm_left_{k}_joint" for k in range(1, 8))
 HAND = "right"
 
 
+def held_joints(body: ArticulatedBody, tucked_left) -> dict[str, float]:
+    """Joints the robot holds while its torso and right arm move: the left arm tucked at ``tucked_left`` (7,)
+    radians and the head looking ahead."""
+    values = dict(zip(LEFT_ARM, tucked_left))
+    values.update({n: 0.0 for n in body.joint_names if n.startswith("head_")})
+    return values
+
+
 @dataclass
 class SharedWorkspaceConfig(ControlLoopConfig):
     """The task; defaults are the paper's (IV-C) and, where it is silent, the authors' code (field notes)."""
@@ -97,10 +105,7 @@ class SharedWorkspaceEnv:
 
     @property
     def held(self) -> dict[str, float]:
-        """Joints the task holds: the tucked left arm and the head looking ahead."""
-        values = dict(zip(LEFT_ARM, self.config.tucked_left))
-        values.update({n: 0.0 for n in self.body.joint_names if n.startswith("head_")})
-        return values
+        return held_joints(self.body, self.config.tucked_left)
 
     def sample_targets(self, seed: int) -> np.ndarray:
         """(targets, 3) metres: target k uniform in box k mod 3, seeded."""
