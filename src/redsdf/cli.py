@@ -320,6 +320,9 @@ def _fit_links(args, body) -> None:
             config = replace(config, **{name: getattr(args, name)})
     if args.smooth is not None:
         config = replace(config, composition=replace(config.composition, smooth=args.smooth))
+    if args.max_area is not None:
+        config = replace(config, max_area=args.max_area if args.max_area > 0 else None)
+    config = replace(config, workers=args.workers or 1)
     report = fit_links(body, args.out, config)
     print(format_report(report), end="")
     print(f"per-link model, report and pictures in {args.out}")
@@ -669,6 +672,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "and the training options apply to each group)")
     ft.add_argument("--smooth", type=float, metavar="METRES", help="with --kind links: the smooth minimum's k "
                     "(default 0: the exact minimum over links)")
+    ft.add_argument("--max-area", type=float, metavar="M2", help="with --kind links: a rigid group with more "
+                    "surface than this is served by several networks, each a cluster of its whole pieces (default "
+                    "0.4; 0: one network per group); with --kind links --workers N trains N networks at a time")
     _add_urdf_options(ft)
     _add_data_options(ft)
     _add_train_options(ft)

@@ -38,6 +38,18 @@ def sample_dense(body: Body, count: int, seed: int = 0) -> tuple[np.ndarray, np.
     return points, normals
 
 
+def surface_anchors(body: Body, count: int = 48, seed: int = 0) -> np.ndarray:
+    """(count, 3) float32 points on ``body``'s surface, metres, spread by farthest-point sampling: the nearest one
+    bounds the distance to the body from above (a per-link query prunes its candidates by it)."""
+    points = sample_dense(body, 40 * count, seed=seed)[0]
+    chosen = [0]
+    gap = np.linalg.norm(points - points[0], axis=1)
+    for _ in range(min(count, len(points)) - 1):
+        chosen.append(int(np.argmax(gap)))
+        gap = np.minimum(gap, np.linalg.norm(points - points[chosen[-1]], axis=1))
+    return points[chosen].astype(np.float32)
+
+
 def _inside_other_parts(body: Body, points: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
     """(M,) bool: points strictly inside the union of the body (deeper than ``tolerance`` metres)."""
     from redsdf.geometry.exact import ExactDistance

@@ -89,6 +89,34 @@ def bounding_ball(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
 
 
+def split_by_place(body: Body, max_area: float) -> list[Body]:
+    """``body``'s parts in clusters of whole parts, each at most ``max_area`` square metres of surface where a
+    single part allows, by recursive bisection of the parts' centroids along their widest axis at half the area.
+
+    The minimum over the clusters' signed distances is the body's (parts are never cut), so a field per cluster
+    composes to the union; clusters by place keep each one's bounding sphere small. Names are ``NAME.K``; a body
+    within ``max_area`` comes back alone, unchanged.
+    """
+    if max_area <= 0:
+        raise ValueError(f"max_area must be positive, got {max_area}")
+    areas = np.array([p.area for p in body.parts])
+    centroids = np.array([p.centroid for p in body.parts]).reshape(-1, 3)
+
+    def split(members: np.ndarray) -> list[np.ndarray]:
+        if len(members) == 1 or areas[members].sum() <= max_area:
+            return [members]
+        spread = np.ptp(centroids[members], axis=0)
+        order = members[np.argsort(centroids[members, int(np.argmax(spread))], kind="stable")]
+        cut = int(np.clip(np.searchsorted(np.cumsum(areas[order]), areas[order].sum() / 2) + 1, 1, len(order) - 1))
+        return split(order[:cut]) + split(order[cut:])
+
+    clusters = split(np.arange(len(body.parts)))
+    if len(clusters) == 1:
+        return [body]
+    return [Body(f"{body.name}.{k}", tuple(body.parts[i] for i in sorted(members)), body.joint_names)
+            for k, members in enumerate(clusters)]
+
+
 class Reach:
     """``centre`` and ``radius`` of a body that moves: the bounding ball of its ``_reference_vertices`` (V, 3),
     its vertices over sampled configurations, which the subclass provides."""

@@ -36,6 +36,8 @@ import torch
 from redsdf.errors import InputError
 from redsdf.geometry.kinematics import Chain
 from redsdf.model.field import Field, LearnedField
+from redsdf.model.redsdf import ReDSDFNet
+from redsdf.model.stacked import StackedNetworks
 
 KIND = "links"  # model.json "kind" of a per-link checkpoint
 LinkQuery = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]  # x (M, 3) group frame -> d (M,), grad (M, 3)
@@ -70,6 +72,9 @@ class LinkGroup:
     net: torch.nn.Module | None = None  # the learned field, for checkpoints
     reach: float = float("inf")  # metres from ``centre`` within which ``query`` is trusted
     anchors: torch.Tensor | None = None  # (K, 3) convex-hull vertices in the group frame: the answer beyond reach
+    label: str = ""  # the network's own name where several serve one frame (FRAME.K); "" is ``name``
+    surface: torch.Tensor | None = None  # (S, 3) points on its surface, group frame: the nearest bounds the
+    # distance from above (without them, the hull vertices, which lie on the surface too, serve)
 
 
 class LinkField(Field):
@@ -80,10 +85,13 @@ class LinkField(Field):
         groups: one LinkGroup per rigid group (``ArticulatedBody.rigid_groups``), in any order.
         base: (4, 4) pose of the chain's root in the body's base frame (a y-up model turned z-up).
         centre: (3,) x_c in the base frame, metres; radius: R, metres (the body's reach).
+        batched: answer all groups' networks in one stacked pass (``redsdf.model.stacked``) when every group has
+            a ReDSDF network; False asks group by group (the reference the stacked pass is tested against).
     """
 
     def __init__(self, chain: Chain, groups: list[LinkGroup], base: np.ndarray, centre: np.ndarray, radius: float,
-                 body_name: str = "", config: CompositionConfig | None = None, metadata: dict | None = None):
+                 body_name: str = "", config: CompositionConfig | None = None, metadata: dict | None = None,
+                 batched: bool = True):
         if not groups:
             raise ValueError("a LinkField needs at least one group")
         unknown = [g.name for g in groups if g.name not in chain.link_index]
@@ -101,9 +109,28 @@ class LinkField(Field):
         self._centre = torch.tensor(np.asarray(centre, dtype=np.float64), dtype=torch.float32)
         self.radius = float(radius)
         self._centre_root = (self._centre - self._base_translation) @ self._base_rotation  # x_c in the root frame
-        self._frames = np.array([chain.link_index[g.name] for g in self.groups])
+        # The kinematics of the groups' frames alone: fixed links between them folded away, far fewer products
+        self._pose_chain = chain.restricted(sorted({g.name for g in self.groups}, key=chain.link_index.get),
+                                            chain.joint_names)
+        self._frames = np.array([self._pose_chain.link_index[g.name] for g in self.groups])
         self._group_centres = torch.tensor(np.array([g.centre for g in self.groups]), dtype=torch.float32)
         self._group_radii = torch.tensor([g.radius for g in self.groups], dtype=torch.float32)
+        # Beyond a group's reach its hull's nearest vertex answers; groups without anchors are trusted everywhere.
+        self._reaches = torch.tensor([g.reach if g.anchors is not None else float("inf") for g in self.groups],
+                                     dtype=torch.float32)
+        width = max([len(g.anchors) for g in self.groups if g.anchors is not None], default=1)
+        self._anchors = torch.stack([_repeated(g.anchors, width) for g in self.groups])  # (G, K, 3)
+        # Points on each group's surface (its hull's vertices lie on it too); a group with neither is bounded by
+        # its sphere's far side, its centre plus its radius
+        surfaces = [g.surface if g.surface is not None else g.anchors for g in self.groups]
+        width = max([len(p) for p in surfaces if p is not None], default=1)
+        self._surface = torch.stack([_repeated(p, width) if p is not None else
+                                     torch.as_tensor(np.asarray(g.centre), dtype=torch.float32).expand(width, 3)
+                                     for p, g in zip(surfaces, self.groups)])  # (G, S, 3) group frames
+        self._surface_slack = torch.tensor([0.0 if p is not None else g.radius for p, g in zip(surfaces, self.groups)],
+                                           dtype=torch.float32)[:, None, None]
+        nets = [g.net for g in self.groups]
+        self._stack = StackedNetworks(nets) if batched and all(isinstance(n, ReDSDFNet) for n in nets) else None
 
     @property
     def centre(self) -> np.ndarray:
@@ -149,7 +176,7 @@ class LinkField(Field):
         """Distance (N,), gradient (N, 3) in the base frame, and what the q-gradient needs."""
         x_root = (x - self._base_translation) @ self._base_rotation  # base frame -> chain root frame
         one_q = len(q) == 0 or torch.equal(q, q[:1].expand_as(q))
-        poses = self.chain.forward(q[:1] if one_q else q)[:, self._frames]  # (1 or N, G, 4, 4)
+        poses = self._pose_chain.forward(q[:1] if one_q else q)[:, self._frames]  # (1 or N, G, 4, 4)
         rotation, translation = poses[..., :3, :3], poses[..., :3, 3]
         if one_q:
             local = (x_root[None] - translation[0, :, None]) @ rotation[0]  # (G, N, 3)
@@ -164,19 +191,14 @@ class LinkField(Field):
         lower = offsets.norm(dim=2) - self._group_radii[:, None]  # no surface of a group is nearer than this
         bound, bounding = lower.min(dim=0)
         beyond = bound >= cutoff  # answered by the nearest sphere alone
-        for asked in self._candidates(lower, (s <= _FAR) & ~beyond, distances, cutoff):
-            for k, group in enumerate(self.groups):
-                rows = torch.nonzero(asked[k]).squeeze(1)
-                if len(rows) == 0:
-                    continue
-                d, g = self._ask(group, local[k, rows], local[k, rows] - self._group_centres[k], gradient)
-                distances[k, rows] = d
-                if not gradient:
-                    continue
-                if one_q:  # back to the root frame: grad_root = R grad_local
-                    gradients[k, rows] = g @ rotation[0, k].T
-                else:
-                    gradients[k, rows] = (rotation[rows, k] @ g.unsqueeze(-1)).squeeze(-1)
+        asked = self._candidates(local, lower, (s <= _FAR) & ~beyond, cutoff)
+        group, rows = torch.nonzero(asked, as_tuple=True)  # the candidate pairs, sorted by group
+        if len(rows):
+            d, g = self._ask(group, local[group, rows], gradient)
+            distances[group, rows] = d
+            if gradient:  # back to the root frame: grad_root = R grad_local
+                turn = rotation[0, group] if one_q else rotation[rows, group]
+                gradients[group, rows] = (turn @ g.unsqueeze(-1)).squeeze(-1)
         links, weights = self._minimum(distances, reach)
         links = torch.where(beyond, bound, links)
         distance = (1 - s) * links + s * reach
@@ -194,48 +216,60 @@ class LinkField(Field):
         total = (1 - s).unsqueeze(1) * link_gradient + s.unsqueeze(1) * direction + (reach - links).unsqueeze(1) * ds
         return distance, total @ self._base_rotation.T, (local, gradients, weights, s)
 
-    @staticmethod
-    def _ask(group: LinkGroup, x: torch.Tensor, offset: torch.Tensor, gradient: bool):
-        """A group's distance (M,) and gradient (M, 3) or None at x (M, 3) in its frame (``offset``: x minus the
-        group's centre): its network within its reach, the nearest hull vertex beyond, mixed linearly (with the
-        mix's own gradient) in between."""
+    def _ask(self, group: torch.Tensor, x: torch.Tensor, gradient: bool):
+        """Distance (P,) and gradient (P, 3) or None of candidate pair p's group ``group[p]`` (sorted) at x[p] (P, 3)
+        in that group's frame: its network within its reach, the nearest hull vertex beyond, mixed linearly (with
+        the mix's own gradient) in between. The networks answer in one stacked pass (``StackedNetworks``) when
+        every group has one, else group by group (the reference, and the only way for exact or voxel groups)."""
+        if self._stack is not None:
+            d, g = self._stack(x, group, gradient)
+        else:
+            d, g = self._ask_each(group, x, gradient)
+        offset = x - self._group_centres[group]
         gap = offset.norm(dim=1)
-        far = torch.zeros_like(gap) if group.anchors is None else ((gap / group.reach - 0.8) / 0.2).clamp(0, 1)
-        d = torch.zeros_like(gap)
-        g = torch.zeros_like(x) if gradient else None
-        near = torch.nonzero(far < 1).squeeze(1)
-        if len(near):
-            if gradient:
-                d[near], g[near] = group.query(x[near])
-            else:
-                d[near] = group.value(x[near]) if group.value is not None else group.query(x[near])[0]
+        reach = self._reaches[group]
+        far = ((gap / reach - 0.8) / 0.2).clamp(0, 1)
         beyond = torch.nonzero(far > 0).squeeze(1)
-        if len(beyond):
-            to_anchor = x[beyond, None] - group.anchors[None]  # (B, K, 3)
-            lengths = to_anchor.norm(dim=2)
-            d_anchor, nearest = lengths.min(dim=1)
-            t = far[beyond]
-            if gradient:
-                g_anchor = to_anchor[torch.arange(len(beyond)), nearest] / d_anchor.clamp_min(1e-12).unsqueeze(1)
-                dt = (offset[beyond] / gap[beyond].clamp_min(1e-12).unsqueeze(1)) / (0.2 * group.reach)
-                dt = dt * ((t > 0) & (t < 1)).unsqueeze(1)
-                g[beyond] = (1 - t).unsqueeze(1) * g[beyond] + t.unsqueeze(1) * g_anchor \
-                    + (d_anchor - d[beyond]).unsqueeze(1) * dt
-            d[beyond] = (1 - t) * d[beyond] + t * d_anchor
+        if len(beyond) == 0:
+            return d, g
+        to_anchor = x[beyond, None] - self._anchors[group[beyond]]  # (B, K, 3)
+        lengths = to_anchor.norm(dim=2)
+        d_anchor, nearest = lengths.min(dim=1)
+        t = far[beyond]
+        if gradient:
+            g_anchor = to_anchor[torch.arange(len(beyond)), nearest] / d_anchor.clamp_min(1e-12).unsqueeze(1)
+            dt = (offset[beyond] / gap[beyond].clamp_min(1e-12).unsqueeze(1)) / (0.2 * reach[beyond]).unsqueeze(1)
+            dt = dt * ((t > 0) & (t < 1)).unsqueeze(1)
+            g[beyond] = (1 - t).unsqueeze(1) * g[beyond] + t.unsqueeze(1) * g_anchor \
+                + (d_anchor - d[beyond]).unsqueeze(1) * dt
+        d[beyond] = (1 - t) * d[beyond] + t * d_anchor
         return d, g
 
-    def _candidates(self, lower: torch.Tensor, near: torch.Tensor, distances: torch.Tensor, cutoff: float):
-        """(G, N) bool masks of the groups to ask, in two rounds (branch and bound): first, at each point to answer
-        (``near``), the group whose bounding sphere comes nearest (``lower``: each sphere's distance); then every
-        other group whose sphere could still hold something nearer than that answer (``distances``, filled in
-        between) and than the cutoff. The spheres alone would ask most groups at most points; the first answer is
-        a far tighter bound than any sphere's far side."""
-        first = torch.zeros_like(lower, dtype=torch.bool).scatter_(0, lower.argmin(dim=0, keepdim=True), True)
-        first &= near
-        yield first
-        best = distances.min(dim=0).values.clamp(max=cutoff)
+    def _ask_each(self, group: torch.Tensor, x: torch.Tensor, gradient: bool):
+        """The groups' own queries, one call per group asked: what the stacked pass must equal."""
+        d = x.new_zeros(len(x))
+        g = x.new_zeros(len(x), 3) if gradient else None
+        asked, counts = torch.unique_consecutive(group, return_counts=True)
+        start = 0
+        for k, n in zip(asked.tolist(), counts.tolist()):
+            rows, member = slice(start, start + n), self.groups[k]
+            if gradient:
+                d[rows], g[rows] = member.query(x[rows])
+            else:
+                d[rows] = member.value(x[rows]) if member.value is not None else member.query(x[rows])[0]
+            start += n
+        return d, g
+
+    def _candidates(self, local: torch.Tensor, lower: torch.Tensor, near: torch.Tensor, cutoff: float) -> torch.Tensor:
+        """(G, N) bool mask of the groups to ask (branch and bound in one round): at each point to answer (``near``),
+        every group whose bounding sphere (``lower``: each sphere's distance) comes nearer than both the cutoff and
+        the nearest surface anchor of any group, which bounds the body's distance from above. The spheres alone
+        would ask most groups at most points; the anchors are a far tighter bound than any sphere's far side, and
+        need no network (so all candidates go in one stacked pass)."""
+        gaps = torch.cdist(local, self._surface, compute_mode="donot_use_mm_for_euclid_dist") + self._surface_slack
+        best = gaps.amin(dim=(0, 2)).clamp(max=cutoff)
         # The smooth minimum weighs a group 10 k farther by exp(-10): keep those within its reach.
-        yield (lower <= best + 10 * self.config.smooth) & ~first & near
+        return (lower <= best + 10 * self.config.smooth) & near
 
     def _minimum(self, distances: torch.Tensor, reach: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The (smooth) minimum over groups (N,) and each group's weight in it (G, N); rows no group was asked
@@ -261,7 +295,8 @@ class LinkField(Field):
         group, row = torch.nonzero(weights > 0, as_tuple=True)
         if len(row) == 0:
             return torch.zeros(n, self.dof)
-        _, jacobian = self.chain.point_jacobian(q.double(), self._frames[group.numpy()], local[group, row].double())
+        _, jacobian = self._pose_chain.point_jacobian(q.double(), self._frames[group.numpy()],
+                                                      local[group, row].double())
         rate = -torch.einsum("pi,pij->pj", gradients[group, row].double(), jacobian)  # (P, dof)
         q_gradient = torch.zeros(n, self.dof, dtype=torch.float64)
         q_gradient.index_add_(0, row, weights[group, row].double().unsqueeze(1) * rate)
@@ -281,7 +316,7 @@ class LinkField(Field):
         if "body" in metadata:
             metadata["body"]["joint_limits"] = np.stack([chain.lower, chain.upper], axis=1).tolist()
         return LinkField(chain, self.groups, self._base, self.centre, self.radius, self.body_name, self.config,
-                         metadata)
+                         metadata, batched=self._stack is not None)
 
     # --- building and checkpoints ---------------------------------------------------------------------------------
 
@@ -290,10 +325,13 @@ class LinkField(Field):
                   metadata: dict | None = None) -> "LinkField":
         """The body's groups with the given fields (by group frame name), or with their exact distances when
         ``queries`` is None: the ground truth composed the same way, which tests the composition."""
+        from redsdf.surface import surface_anchors
+
         groups = []
         for group in body.rigid_groups():
             query = queries[group.frame] if queries is not None else _exact_query(group.body)
-            groups.append(LinkGroup(group.frame, group.body.centre, group.body.radius, query))
+            groups.append(LinkGroup(group.frame, group.body.centre, group.body.radius, query,
+                                    surface=torch.from_numpy(surface_anchors(group.body))))
         return cls(body.chain, groups, body.base, body.centre, body.radius, body.name, config, metadata)
 
     def save(self, directory: str | os.PathLike, extra: dict | None = None) -> Path:
@@ -308,7 +346,7 @@ class LinkField(Field):
             raise ValueError("only groups with learned networks can be saved")
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        groups = [{"frame": g.name, "centre": np.asarray(g.centre).tolist(), "radius": g.radius,
+        groups = [{"frame": g.name, "label": g.label or g.name, "centre": np.asarray(g.centre).tolist(), "radius": g.radius,
                    "reach": None if np.isinf(g.reach) else g.reach, "architecture": g.net.config.to_dict()}
                   for g in self.groups]
         carried = {k: v for k, v in self.metadata.items() if k not in ("architecture", "kinematics", "kind")}
@@ -322,6 +360,7 @@ class LinkField(Field):
         state = {f"groups.{k}.{name}": value.detach().cpu().contiguous()
                  for k, g in enumerate(self.groups) for name, value in g.net.state_dict().items()}
         state.update({f"anchors.{k}": g.anchors.contiguous() for k, g in enumerate(self.groups) if g.anchors is not None})
+        state.update({f"surface.{k}": g.surface.contiguous() for k, g in enumerate(self.groups) if g.surface is not None})
         with atomic_path(directory / WEIGHTS) as tmp:
             save_file(state, str(tmp), metadata={"format": FORMAT})
         write_text(directory / METADATA, json.dumps(metadata, indent=1))
@@ -332,10 +371,13 @@ class LinkField(Field):
 
 def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radius: float, body_name: str,
                   config: CompositionConfig | None = None, metadata: dict | None = None,
-                  anchors: list | None = None, reaches: list[float] | None = None) -> LinkField:
-    """A LinkField whose groups are static ReDSDF networks (``nets[k]`` in the frame of link ``names[k]``),
-    queried by the fused path; each network's x_c and length scale are its group's bounding sphere. With
-    ``anchors`` ((K, 3) hull vertices per group) and ``reaches`` (metres), the hull answers beyond each reach."""
+                  anchors: list | None = None, reaches: list[float] | None = None, labels: list[str] | None = None,
+                  surfaces: list | None = None, batched: bool = True) -> LinkField:
+    """A LinkField whose groups are static ReDSDF networks (``nets[k]`` in the frame of link ``names[k]``; several
+    may share a frame, each named by ``labels[k]``), answered by the stacked pass (or each by its fused query with
+    ``batched`` False); each network's x_c and length scale are its bounding sphere. With ``anchors`` ((K, 3) hull
+    vertices per network) and ``reaches`` (metres), the hull answers beyond each reach; ``surfaces`` ((S, 3)
+    points on each network's surface) bound the distance from above for pruning."""
     from redsdf.model.fast import FastQuery
 
     groups = []
@@ -343,9 +385,11 @@ def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radi
         fast = FastQuery(net.eval())
         far = {} if anchors is None else {"anchors": torch.as_tensor(anchors[k], dtype=torch.float32),
                                           "reach": float(reaches[k])}
+        surface = None if surfaces is None else torch.as_tensor(surfaces[k], dtype=torch.float32)
         groups.append(LinkGroup(name, net.centre.detach().cpu().numpy().astype(float), float(net.length),
-                                query=fast, value=fast.value, net=net, **far))
-    return LinkField(chain, groups, base, centre, radius, body_name, config, metadata)
+                                query=fast, value=fast.value, net=net, label=labels[k] if labels else "",
+                                surface=surface, **far))
+    return LinkField(chain, groups, base, centre, radius, body_name, config, metadata, batched=batched)
 
 
 def load(directory: Path, metadata: dict) -> LinkField:
@@ -361,6 +405,7 @@ def load(directory: Path, metadata: dict) -> LinkField:
         chain = Chain.from_dict(metadata["kinematics"])
         configs = [ReDSDFConfig(**g["architecture"]) for g in architecture["groups"]]
         names = [g["frame"] for g in architecture["groups"]]
+        labels = [g.get("label", g["frame"]) for g in architecture["groups"]]
         reaches = [g.get("reach") for g in architecture["groups"]]
         composition = CompositionConfig(**architecture["composition"])
         base, centre, radius = metadata["base"], metadata["centre"], float(metadata["radius"])
@@ -387,8 +432,18 @@ def load(directory: Path, metadata: dict) -> LinkField:
     anchors = [state.get(f"anchors.{k}") for k in range(len(nets))]
     far = {} if any(a is None or r is None for a, r in zip(anchors, reaches)) else {"anchors": anchors,
                                                                                      "reaches": reaches}
+    surfaces = [state.get(f"surface.{k}") for k in range(len(nets))]
     return from_networks(chain, nets, names, base, centre, radius, metadata.get("body", {}).get("name", ""),
-                         composition, kept, **far)
+                         composition, kept, labels=labels,
+                         surfaces=None if any(p is None for p in surfaces) else surfaces, **far)
+
+
+def _repeated(anchors: torch.Tensor | None, count: int) -> torch.Tensor:
+    """(count, 3) anchors padded by repeating the first (which leaves every nearest vertex as it was); zeros for
+    a group without anchors, which is never asked for them (its reach is infinite)."""
+    if anchors is None:
+        return torch.zeros(count, 3)
+    return torch.cat([anchors, anchors[:1].expand(count - len(anchors), 3)])
 
 
 def _exact_query(body) -> LinkQuery:

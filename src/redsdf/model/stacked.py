@@ -1,0 +1,176 @@
+"""The stacked pass: every static ReDSDF of a per-link model evaluated at once, value and gradient, no autograd.
+
+A per-link query (``LinkField``) asks, at each point, the networks whose bounding sphere could hold the nearest
+surface: a list of candidate (point, network) pairs. Asking network after network costs one full fused query
+(``FastQuery``: about fifty tensor operations) per network asked, whatever its rows; on a 132-point control query
+that fixed cost, not the arithmetic, was most of the time. Here the networks' weights are stacked once, zero-padded
+to the widest (a zero hidden unit stays zero through ReLU and passes no gradient, so padding changes no answer),
+and the candidate pairs of one query are laid out as a (B, M, 3) batch, B the networks asked and M the most pairs
+any of them has. Every layer is then one batched product (``torch.baddbmm``) over all pairs, forward and
+backward, with the formulas of ``redsdf.model.fast`` (its module docstring derives them):
+
+    forward   h_1 = relu(x W_1x^T + b_1),  h_k = relu(h_{k-1} W_k^T + b_k),  f = L (w_f . h_K + b_f) + prior
+    branch    (a, b) = V2 relu(V1 h_B + c1) + c2;   d = (1 - s) f + s r   (eq. 1-2)
+    backward  e_K = (1 - s) L w_f,  e_{k-1} = (m_k * e_k) W_k,  dd/dx = (m_1 * e_1) W_1x + c_r (x - x_c) / r
+
+Cost per candidate pair, hidden width w and K layers: 2 (K - 1) w^2 multiply-adds forward and as many backward
+(4 (K - 1) w^2 FLOPs each way), plus 2 (3 + 32) w for the first layer and the branch. For the shipped 128 x 5
+networks that is 0.55 MFLOP per pair with the gradient, 0.27 without. Padding adds the pairs the largest network
+has over the others', which ``StackedNetworks.padding`` reports; the number of candidates per point is set by
+the pruning (``LinkField``), measured on control states in benchmarks/bench_wbc_step.py.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from redsdf.model.fast import _folded_weights
+from redsdf.model.redsdf import ReDSDFNet
+
+_SAME = ("layers", "branch", "branch_from", "blend", "radial_prior", "alpha_offset", "rho_low", "rho_high")
+
+
+def _padded(t: Tensor, shape: tuple[int, ...]) -> Tensor:
+    """t zero-padded at the end of each dimension to ``shape``."""
+    out = torch.zeros(shape, dtype=torch.float32)
+    out[tuple(slice(0, n) for n in t.shape)] = t
+    return out
+
+
+class StackedNetworks:
+    """Static ReDSDF networks (dof 0) stacked for one batched pass over (point, network) pairs.
+
+    Args:
+        nets: the networks, in the order pairs name them; widths may differ, everything else in ``_SAME`` may not.
+    The weights are copied once (a snapshot; rebuild after more training). Not thread-safe.
+    """
+
+    def __init__(self, nets: list[ReDSDFNet]):
+        if not nets:
+            raise ValueError("StackedNetworks needs at least one network")
+        first = nets[0].config
+        for net in nets:
+            if not isinstance(net, ReDSDFNet) or net.dof != 0:
+                raise ValueError("StackedNetworks takes static ReDSDF networks (dof 0)")
+            different = [k for k in _SAME if getattr(net.config, k) != getattr(first, k)]
+            if different:
+                raise ValueError(f"networks to stack differ in {', '.join(different)}")
+        self.count, self.layers = len(nets), first.layers
+        self.branch_from, self.blend, self.radial_prior = first.branch_from, first.blend, first.radial_prior
+        self.alpha_offset, self.rho_low = float(first.alpha_offset), float(first.rho_low)
+        self.rho_span = float(first.rho_high - first.rho_low)
+        self.width = width = max(net.config.hidden for net in nets)
+        self.widths = [net.config.hidden for net in nets]
+        branch = first.branch
+        folded = [_folded_weights(net) for net in nets]
+
+        def stack(key: str, shape: tuple[int, ...], transpose: bool = False) -> Tensor:
+            return torch.stack([_padded(w[key].t() if transpose else w[key], shape) for w in folded]).contiguous()
+
+        self.first_t = stack("first_x", (3, width), transpose=True)  # (G, 3, w)
+        self.first = self.first_t.transpose(1, 2).contiguous()  # (G, w, 3)
+        self.first_b = stack("first_b", (width,)).unsqueeze(1)  # (G, 1, w)
+        # Each hidden matrix twice, (in, out) for the forward product and (out, in) for the backward one, so that
+        # both are plain row-major batched products.
+        self.hidden_t = [torch.stack([_padded(net.hidden[k].weight.detach().t(), (width, width)) for net in nets])
+                         for k in range(1, self.layers)]
+        self.hidden = [m.transpose(1, 2).contiguous() for m in self.hidden_t]
+        self.hidden_b = [torch.stack([_padded(net.hidden[k].bias.detach(), (width,)) for net in nets]).unsqueeze(1)
+                         for k in range(1, self.layers)]
+        self.f_w = stack("f_w", (width,)).unsqueeze(2)  # (G, w, 1): L w_f
+        self.f_b = stack("f_b", (1,))  # (G, 1)
+        self.f_w_row = self.f_w.transpose(1, 2).contiguous()  # (G, 1, w)
+        self.branch_in_t = stack("branch_in", (width, branch), transpose=True)  # (G, w, 32)
+        self.branch_in = self.branch_in_t.transpose(1, 2).contiguous()  # (G, 32, w)
+        self.branch_in_b = stack("branch_in_b", (branch,)).unsqueeze(1)  # (G, 1, 32)
+        self.branch_out_t = stack("branch_out", (branch, 2), transpose=True)  # (G, 32, 2)
+        self.branch_out = self.branch_out_t.transpose(1, 2).contiguous()  # (G, 2, 32)
+        self.branch_out_b = stack("branch_out_b", (2,)).unsqueeze(1)  # (G, 1, 2)
+        self.centres = torch.stack([w["centre"] for w in folded])  # (G, 3) metres
+        self.prior_lengths = torch.tensor([float(net.length) for net in nets])  # (G,) metres
+        self.blend_scales = torch.tensor([float(net.blend_scale) for net in nets])  # (G,) metres per unit of rho
+        self.padding = 0.0  # share of the last pass's rows that were padding
+
+    def flops_per_pair(self, gradient: bool = True) -> int:
+        """FLOPs of one candidate pair at the stacked width (module docstring)."""
+        w, k = self.width, self.layers
+        forward = 2 * (k - 1) * w * w + 2 * 3 * w + 2 * 32 * w + 2 * w
+        return forward + (2 * (k - 1) * w * w + 2 * 3 * w + 2 * 32 * w if gradient else 0)
+
+    def __call__(self, x: Tensor, nets: Tensor, gradient: bool = True) -> tuple[Tensor, Tensor | None]:
+        """Distance (P,) metres and gradient (P, 3) (None without ``gradient``) of pair p's network nets[p] at
+        its point x[p] (P, 3), metres in that network's frame. ``nets`` (P,) int64 must be sorted (as
+        ``torch.nonzero`` over a (networks, points) mask gives them)."""
+        if len(x) == 0:
+            return x.new_zeros(0), (x.new_zeros(0, 3) if gradient else None)
+        asked, counts = torch.unique_consecutive(nets, return_counts=True)
+        starts = torch.cumsum(counts, 0) - counts
+        slot = torch.repeat_interleave(torch.arange(len(asked)), counts)  # (P,) the batch entry of each pair
+        rank = torch.arange(len(x)) - starts[slot]  # (P,) its row there
+        rows = int(counts.max())
+        self.padding = 1 - len(x) / (len(asked) * rows)
+        batch = x.new_zeros(len(asked), rows, 3)
+        batch[slot, rank] = x
+        take = (lambda t: t) if len(asked) == self.count else (lambda t: t.index_select(0, asked))
+        hidden = self._forward(batch, take)
+        f = torch.baddbmm(take(self.f_b).unsqueeze(2), hidden[-1], take(self.f_w)).squeeze(2)  # (B, M)
+        f = f[slot, rank]
+        diff = x - self.centres[nets]
+        radius = torch.linalg.vector_norm(diff, dim=1)
+        prior_length = self.prior_lengths[nets]
+        prior = torch.sqrt(radius * radius + prior_length * prior_length)
+        if self.radial_prior:
+            f = f + prior
+        if not self.blend:
+            if not gradient:
+                return f, None
+            seed = take(self.f_w_row).expand(-1, rows, -1).clone()
+            grad = self._backward(hidden, seed, None, take)[slot, rank]
+            return f, grad + diff / prior.unsqueeze(1) if self.radial_prior else grad
+        u = torch.baddbmm(take(self.branch_in_b), hidden[self.branch_from - 1], take(self.branch_in_t)).relu_()
+        ab = torch.baddbmm(take(self.branch_out_b), u, take(self.branch_out_t))[slot, rank]  # (P, 2)
+        scale = self.blend_scales[nets]
+        sig = torch.sigmoid(ab)
+        alpha = torch.nn.functional.softplus(ab[:, 0]) + self.alpha_offset
+        gap = radius / scale - self.rho_low - self.rho_span * sig[:, 1]  # r / S - rho
+        s = torch.sigmoid(alpha * gap)
+        d = (1 - s) * f + s * radius
+        if not gradient:
+            return d, None
+        keep = 1 - s
+        g = (radius - f) * s * keep
+        c_alpha = g * gap * sig[:, 0]
+        c_rho = -g * alpha * self.rho_span * sig[:, 1] * (1 - sig[:, 1])
+        c_radial = s + g * alpha / scale
+        if self.radial_prior:  # (1 - s) (x - x_c) / prior, f's own radial term
+            c_radial = c_radial + keep * radius / prior
+        seed = x.new_zeros(len(asked), rows, self.width)
+        seed[slot, rank] = keep.unsqueeze(1) * take(self.f_w_row)[slot, 0]
+        c_branch = x.new_zeros(len(asked), rows, 2)
+        c_branch[slot, rank] = torch.stack((c_alpha, c_rho), dim=1)
+        grad = self._backward(hidden, seed, (u, c_branch), take)[slot, rank]
+        return d, grad + diff * (c_radial / radius.clamp_min(1e-30)).unsqueeze(1)
+
+    def _forward(self, batch: Tensor, take) -> list[Tensor]:
+        """h_1 .. h_K, each (B, M, w), for the points ``batch`` (B, M, 3)."""
+        h = torch.baddbmm(take(self.first_b), batch, take(self.first_t)).relu_()
+        hidden = [h]
+        for k in range(self.layers - 1):
+            h = torch.baddbmm(take(self.hidden_b[k]), h, take(self.hidden_t[k])).relu_()
+            hidden.append(h)
+        return hidden
+
+    def _backward(self, hidden: list[Tensor], seed: Tensor, branch: tuple[Tensor, Tensor] | None, take) -> Tensor:
+        """(B, M, 3) gradient of the networks' part from seed = dd/dh_K (B, M, w); ``branch`` = (its ReLU output
+        (B, M, 32), the weights of (da, db)/dx (B, M, 2)). ``seed`` is overwritten."""
+        grad = seed
+        for k in range(self.layers, 0, -1):  # grad holds dd/dh_k
+            if k == self.branch_from and branch is not None:
+                u, c_branch = branch
+                grad_u = torch.bmm(c_branch, take(self.branch_out)).mul_(u > 0)
+                grad.baddbmm_(grad_u, take(self.branch_in))
+            grad.mul_(hidden[k - 1] > 0)  # dd/dz_k
+            if k > 1:
+                grad = torch.bmm(grad, take(self.hidden[k - 2]))  # dd/dh_{k-1}
+        return torch.bmm(grad, take(self.first))
