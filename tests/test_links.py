@@ -67,7 +67,7 @@ def test_a_cutoff_answers_far_points_by_a_bound_beyond_it(two_link):
     assert near.any() and (~near).any()
     assert_close(d_cut[near], d[near], 2e-6, "within the cutoff")
     assert (d_cut[~near] >= cutoff - 1e-6).all()
-    assert (d_cut[~near] < d[~near] - 1e-3).any(), "some far points are answered by their sphere alone"
+    assert (d_cut[~near] <= d[~near] + 1e-6).all(), "far points are answered by a bound from below"
     assert_close(np.linalg.norm(g_cut, axis=1), np.ones(len(x)), 1e-4, "unit gradients")
     rows, _ = field.distance(x, np.tile(q, (len(x), 1)), cutoff=cutoff)
     assert_close(rows, d_cut, 1e-6, "per-point q")

@@ -12,6 +12,7 @@ import numpy as np
 
 from redsdf.atomic import write_text
 from redsdf.dataset import SurfaceDataConfig
+from redsdf.geometry.bodies import piece_boxes
 from redsdf.evaluate import EvalConfig, evaluate_configurations
 from redsdf.fit import dataset_for, held_out_configurations, record_evaluation, timed
 from redsdf.model.links import CompositionConfig, from_networks
@@ -235,7 +236,8 @@ def compose_and_evaluate(body, out: str | os.PathLike, config: LinkFitConfig, ne
     model = from_networks(body.chain, nets, [n.frame for n in networks], body.base, body.centre, body.radius,
                           body.name, config.composition, metadata, anchors=[hull_vertices(n.body) for n in networks],
                           reaches=[config.data.far_outer * n.body.radius for n in networks],
-                          labels=[n.label for n in networks], surfaces=[surface_anchors(n.body) for n in networks])
+                          labels=[n.label for n in networks], surfaces=[surface_anchors(n.body) for n in networks],
+                          boxes=[piece_boxes(n.body) for n in networks])
     model.save(out)
     report = evaluate_configurations(model, body, held_out_configurations(body, config.eval_configs),
                                      config.eval, progress=config.train.progress)

@@ -89,6 +89,11 @@ def bounding_ball(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
 
 
+def piece_boxes(body: Body) -> np.ndarray:
+    """(K, 2, 3) float32 lower and upper corners of each part's axis-aligned box, metres, body frame."""
+    return np.array([p.bounds for p in body.parts], dtype=np.float32)
+
+
 def split_by_place(body: Body, max_area: float) -> list[Body]:
     """``body``'s parts in clusters of whole parts, each at most ``max_area`` square metres of surface where a
     single part allows, by recursive bisection of the parts' centroids along their widest axis at half the area.

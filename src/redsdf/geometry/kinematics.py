@@ -162,33 +162,73 @@ class Chain:
         Returns:
             (B, L, 4, 4) homogeneous transforms, link order ``link_names``; differentiable in q.
         """
-        return self._forward(q)[0]
+        return self._forward(q, joints=False)[0]
 
-    def _forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _forward(self, q: torch.Tensor, joints: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Link poses (B, L, 4, 4) and, per movable joint (``self._moving``), its axis (B, K, 3) and origin
-        (B, K, 3) in the root frame. Every joint's motion is built in one batched step; the walk down the tree
-        is then one matrix product per link."""
-        dtype = q.dtype
-        moving, names = self._moving
-        values = self._values(q)
-        value = torch.stack([values[n] for n in names] or [q.new_zeros(q.shape[0])], dim=1)[:, :len(names), None,
-                                                                                           None]  # (B, K, 1, 1)
-        prismatic = self._prismatic.to(dtype)
-        generators = self._generators[moving].to(dtype)
-        eye = torch.eye(4, dtype=dtype, device=q.device)
-        motion = (eye + (prismatic * value + (1 - prismatic) * torch.sin(value)) * generators[:, 0]
-                  + (1 - prismatic) * (1 - torch.cos(value)) * generators[:, 1])
-        local = self._origins.to(dtype).expand(q.shape[0], -1, 4, 4).clone()
-        if names:
-            local[:, moving] = local[:, moving] @ motion
-        poses = [eye.expand(q.shape[0], 4, 4)]
-        for k in range(1, len(self.link_names)):
-            poses.append(poses[self._parent[k]] @ local[:, k])
-        poses = torch.stack(poses, dim=1)
+        (B, K, 3) in the root frame (None without ``joints``). Every joint's motion is built in one batched step; the walk down the tree
+        is one matrix product per movable joint, and every other link follows in one batched product, as its
+        pose is a constant transform of its nearest moving ancestor's (``_walk``)."""
+        walk = self._walk(q.dtype, q.device)
+        value = torch.addmm(walk["offset"], q, walk["from_q"].T)[:, :, None, None]  # (B, K, 1, 1)
+        prismatic, generators = walk["prismatic"], walk["generators"]
+        turn = 1 - prismatic
+        motion = (walk["eye"] + (prismatic * value + turn * torch.sin(value)) * generators[:, 0]
+                  + turn * (1 - torch.cos(value)) * generators[:, 1])
+        local = walk["before"] @ motion  # (B, K, 4, 4): each moving link in its moving ancestor's frame
+        moved = [walk["eye"].expand(q.shape[0], 4, 4)]  # the root, then the moving links in tree order
+        for k, parent in enumerate(walk["parents"]):
+            moved.append(moved[parent] @ local[:, k])
+        poses = torch.stack(moved, dim=1)[:, walk["anchor"]] @ walk["after"]  # (B, L, 4, 4)
+        if not joints:
+            return poses, None, None
         # A joint's axis is fixed by its own motion, and a revolute joint's origin is its child's: both can be
         # read from the child's pose (a prismatic joint's origin is never used).
-        axes = (poses[:, moving, :3, :3] @ self._axes[moving].to(dtype).unsqueeze(-1)).squeeze(-1)
+        moving = self._moving[0]
+        axes = (poses[:, moving, :3, :3] @ walk["axes"].unsqueeze(-1)).squeeze(-1)
         return poses, axes, poses[:, moving, :3, 3]
+
+    def _walk(self, dtype: torch.dtype, device: torch.device) -> dict:
+        """The constant tensors of ``_forward`` in ``dtype`` on ``device``, made once per kind:
+        from_q (K, dof) and offset (K,): every movable joint's value as an affine map of q (mimics included);
+        before (K, 4, 4): from the nearest moving ancestor's frame to the joint's; parents (K,): that ancestor's
+        place in the walk (0 the root); anchor (L,) and after (L, 4, 4): each link as a constant transform of its
+        nearest moving ancestor (or itself)."""
+        key = (dtype, device)
+        cache = self.__dict__.setdefault("_walk_cache", {})
+        if key in cache:
+            return cache[key]
+        moving, names = self._moving
+        zero = torch.zeros(1, self.dof, dtype=torch.float64)
+        basis = torch.cat([zero, torch.eye(self.dof, dtype=torch.float64)])
+        values = self._values(basis)
+        table = torch.stack([values[n] for n in names], dim=1) if names else torch.zeros(self.dof + 1, 0,
+                                                                                        dtype=torch.float64)
+        offset, from_q = table[0], (table[1:] - table[0]).T  # (K,), (K, dof)
+        origins = self._origins.numpy()
+        place = {0: 0}  # link -> its place in the walk
+        for k, link in enumerate(moving.tolist()):
+            place[link] = k + 1
+        anchor, after = [0] * len(self.link_names), [np.eye(4)] * len(self.link_names)
+        before = []
+        for k in range(1, len(self.link_names)):
+            parent = self._parent[k]
+            if k in place:
+                before.append(after[parent] @ origins[k])
+                anchor[k], after[k] = place[k], np.eye(4)
+            else:
+                anchor[k], after[k] = anchor[parent], after[parent] @ origins[k]
+        parents = [anchor[self._parent[k]] for k in moving.tolist()]
+
+        def put(t) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(t) if not isinstance(t, torch.Tensor) else t).to(device, dtype)
+
+        cache[key] = {"from_q": put(from_q), "offset": put(offset), "prismatic": put(self._prismatic),
+                      "generators": put(self._generators[moving]), "eye": torch.eye(4, dtype=dtype, device=device),
+                      "before": put(np.stack(before) if before else np.zeros((0, 4, 4))), "parents": parents,
+                      "anchor": torch.tensor(anchor, device=device), "after": put(np.stack(after)),
+                      "axes": put(self._axes[moving])}
+        return cache[key]
 
     def point_jacobian(self, q: torch.Tensor, links: np.ndarray, points: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -75,6 +75,8 @@ class LinkGroup:
     label: str = ""  # the network's own name where several serve one frame (FRAME.K); "" is ``name``
     surface: torch.Tensor | None = None  # (S, 3) points on its surface, group frame: the nearest bounds the
     # distance from above (without them, the hull vertices, which lie on the surface too, serve)
+    boxes: torch.Tensor | None = None  # (K, 2, 3) lower and upper corners of each of its pieces' boxes, group frame,
+    # metres: the nearest box bounds the distance from below far more tightly than the bounding sphere
 
 
 class LinkField(Field):
@@ -115,6 +117,12 @@ class LinkField(Field):
         self._frames = np.array([self._pose_chain.link_index[g.name] for g in self.groups])
         self._group_centres = torch.tensor(np.array([g.centre for g in self.groups]), dtype=torch.float32)
         self._group_radii = torch.tensor([g.radius for g in self.groups], dtype=torch.float32)
+        width = max([len(g.boxes) for g in self.groups if g.boxes is not None], default=0)
+        self._boxes = None if width == 0 else torch.stack([  # (G, K, 2, 3); a group without boxes gets its sphere's
+            _repeated(g.boxes if g.boxes is not None else _sphere_box(g), width) for g in self.groups])
+        if self._boxes is not None:  # (3, G, K, 1) each: coordinates first, as _box_distance takes them
+            self._box_low, self._box_high = (self._boxes[:, :, k].permute(2, 0, 1).unsqueeze(3).contiguous()
+                                             for k in (0, 1))
         # Beyond a group's reach its hull's nearest vertex answers; groups without anchors are trusted everywhere.
         self._reaches = torch.tensor([g.reach if g.anchors is not None else float("inf") for g in self.groups],
                                      dtype=torch.float32)
@@ -126,9 +134,10 @@ class LinkField(Field):
         width = max([len(p) for p in surfaces if p is not None], default=1)
         self._surface = torch.stack([_repeated(p, width) if p is not None else
                                      torch.as_tensor(np.asarray(g.centre), dtype=torch.float32).expand(width, 3)
-                                     for p, g in zip(surfaces, self.groups)])  # (G, S, 3) group frames
+                                     for p, g in zip(surfaces, self.groups)]).permute(2, 0, 1).unsqueeze(3).contiguous()
+        # (3, G, S, 1) in the group frames, coordinates first (see _box_distance)
         self._surface_slack = torch.tensor([0.0 if p is not None else g.radius for p, g in zip(surfaces, self.groups)],
-                                           dtype=torch.float32)[:, None, None]
+                                           dtype=torch.float32)[:, None]
         nets = [g.net for g in self.groups]
         self._stack = StackedNetworks(nets) if batched and all(isinstance(n, ReDSDFNet) for n in nets) else None
 
@@ -189,11 +198,17 @@ class LinkField(Field):
         gradients = torch.zeros(*local.shape[:2], 3) if gradient else None
         offsets = local - self._group_centres[:, None]  # (G, N, 3)
         lower = offsets.norm(dim=2) - self._group_radii[:, None]  # no surface of a group is nearer than this
+        coordinates_first = local.permute(2, 0, 1).unsqueeze(2).contiguous()  # (3, G, 1, N)
+        if self._boxes is not None:  # nor than its nearest piece's box
+            lower = torch.maximum(lower, self._box_distance(coordinates_first))
         bound, bounding = lower.min(dim=0)
         beyond = bound >= cutoff  # answered by the nearest sphere alone
-        asked = self._candidates(local, lower, (s <= _FAR) & ~beyond, cutoff)
-        group, rows = torch.nonzero(asked, as_tuple=True)  # the candidate pairs, sorted by group
-        if len(rows):
+        near = (s <= _FAR) & ~beyond
+        if near.any():
+            group, rows = torch.nonzero(self._candidates(coordinates_first, lower, near, cutoff), as_tuple=True)
+        else:  # a controller's points beyond its cutoff: no network to ask
+            group = rows = torch.zeros(0, dtype=torch.long)
+        if len(rows):  # the candidate pairs, sorted by group
             d, g = self._ask(group, local[group, rows], gradient)
             distances[group, rows] = d
             if gradient:  # back to the root frame: grad_root = R grad_local
@@ -205,10 +220,10 @@ class LinkField(Field):
         if not gradient:
             return distance, None, None
         link_gradient = (weights.unsqueeze(-1) * gradients).sum(dim=0)
-        if beyond.any():  # the nearest sphere's outward direction, turned into the root frame
+        if beyond.any():  # the bound's outward direction, turned into the root frame
             rows = torch.nonzero(beyond).squeeze(1)
             k = bounding[rows]
-            direction_local = offsets[k, rows] / (lower[k, rows] + self._group_radii[k]).clamp_min(1e-12)[:, None]
+            direction_local = self._bound_direction(k, local[k, rows], offsets[k, rows])
             turn = rotation[0, k] if one_q else rotation[rows, k]
             link_gradient[rows] = (turn @ direction_local.unsqueeze(-1)).squeeze(-1)
         direction = offset / reach.clamp_min(1e-12).unsqueeze(1)
@@ -260,14 +275,35 @@ class LinkField(Field):
             start += n
         return d, g
 
+    def _box_distance(self, local: torch.Tensor) -> torch.Tensor:
+        """(G, N) distance from each point to the nearest of each group's piece boxes (0 inside one), metres, for
+        points ``local`` (3, G, 1, N) in the groups' frames, coordinates first and points last (so that the sums
+        and minima run over whole rows, not over short runs of three or K)."""
+        outside = torch.maximum(self._box_low - local, local - self._box_high).clamp_min_(0)  # (3, G, K, N)
+        return (outside * outside).sum(dim=0).amin(dim=1).sqrt_()
+
+    def _bound_direction(self, group: torch.Tensor, x: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """(P, 3) unit outward direction of the bound from below that answers points x (P, 3) beyond a cutoff, in
+        the frame of their nearest group ``group`` (P,): from its nearest piece box where that bound is the larger,
+        else from its bounding sphere's centre (``offset``: x minus that centre)."""
+        direction = offset / offset.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        if self._boxes is None:
+            return direction
+        boxes = self._boxes[group]  # (P, K, 2, 3)
+        away = x[:, None] - torch.maximum(torch.minimum(x[:, None], boxes[:, :, 1]), boxes[:, :, 0])  # from each box
+        gap, nearest = away.norm(dim=2).min(dim=1)
+        by_box = away[torch.arange(len(x)), nearest] / gap.clamp_min(1e-12).unsqueeze(1)
+        box_wins = gap > offset.norm(dim=1) - self._group_radii[group]
+        return torch.where(box_wins.unsqueeze(1), by_box, direction)
+
     def _candidates(self, local: torch.Tensor, lower: torch.Tensor, near: torch.Tensor, cutoff: float) -> torch.Tensor:
         """(G, N) bool mask of the groups to ask (branch and bound in one round): at each point to answer (``near``),
-        every group whose bounding sphere (``lower``: each sphere's distance) comes nearer than both the cutoff and
-        the nearest surface anchor of any group, which bounds the body's distance from above. The spheres alone
-        would ask most groups at most points; the anchors are a far tighter bound than any sphere's far side, and
-        need no network (so all candidates go in one stacked pass)."""
-        gaps = torch.cdist(local, self._surface, compute_mode="donot_use_mm_for_euclid_dist") + self._surface_slack
-        best = gaps.amin(dim=(0, 2)).clamp(max=cutoff)
+        every group whose bound from below (``lower``: its nearest piece box, or its bounding sphere) comes nearer
+        than both the cutoff and the nearest surface anchor of any group, which bounds the body's distance from
+        above. The anchors are a far tighter bound than any sphere's far side, and need no network, so all
+        candidates go in one stacked pass. ``local``: (3, G, 1, N), as for ``_box_distance``."""
+        gap = local - self._surface  # (3, G, S, N)
+        best = (gap * gap).sum(dim=0).amin(dim=1).sqrt_().add_(self._surface_slack).amin(dim=0).clamp_(max=cutoff)
         # The smooth minimum weighs a group 10 k farther by exp(-10): keep those within its reach.
         return (lower <= best + 10 * self.config.smooth) & near
 
@@ -325,13 +361,15 @@ class LinkField(Field):
                   metadata: dict | None = None) -> "LinkField":
         """The body's groups with the given fields (by group frame name), or with their exact distances when
         ``queries`` is None: the ground truth composed the same way, which tests the composition."""
+        from redsdf.geometry.bodies import piece_boxes
         from redsdf.surface import surface_anchors
 
         groups = []
         for group in body.rigid_groups():
             query = queries[group.frame] if queries is not None else _exact_query(group.body)
             groups.append(LinkGroup(group.frame, group.body.centre, group.body.radius, query,
-                                    surface=torch.from_numpy(surface_anchors(group.body))))
+                                    surface=torch.from_numpy(surface_anchors(group.body)),
+                                    boxes=torch.from_numpy(piece_boxes(group.body))))
         return cls(body.chain, groups, body.base, body.centre, body.radius, body.name, config, metadata)
 
     def save(self, directory: str | os.PathLike, extra: dict | None = None) -> Path:
@@ -361,6 +399,7 @@ class LinkField(Field):
                  for k, g in enumerate(self.groups) for name, value in g.net.state_dict().items()}
         state.update({f"anchors.{k}": g.anchors.contiguous() for k, g in enumerate(self.groups) if g.anchors is not None})
         state.update({f"surface.{k}": g.surface.contiguous() for k, g in enumerate(self.groups) if g.surface is not None})
+        state.update({f"boxes.{k}": g.boxes.contiguous() for k, g in enumerate(self.groups) if g.boxes is not None})
         with atomic_path(directory / WEIGHTS) as tmp:
             save_file(state, str(tmp), metadata={"format": FORMAT})
         write_text(directory / METADATA, json.dumps(metadata, indent=1))
@@ -372,12 +411,13 @@ class LinkField(Field):
 def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radius: float, body_name: str,
                   config: CompositionConfig | None = None, metadata: dict | None = None,
                   anchors: list | None = None, reaches: list[float] | None = None, labels: list[str] | None = None,
-                  surfaces: list | None = None, batched: bool = True) -> LinkField:
+                  surfaces: list | None = None, boxes: list | None = None, batched: bool = True) -> LinkField:
     """A LinkField whose groups are static ReDSDF networks (``nets[k]`` in the frame of link ``names[k]``; several
     may share a frame, each named by ``labels[k]``), answered by the stacked pass (or each by its fused query with
     ``batched`` False); each network's x_c and length scale are its bounding sphere. With ``anchors`` ((K, 3) hull
     vertices per network) and ``reaches`` (metres), the hull answers beyond each reach; ``surfaces`` ((S, 3)
-    points on each network's surface) bound the distance from above for pruning."""
+    points on each network's surface) bound the distance from above for pruning, ``boxes`` ((K, 2, 3) corners of
+    each of its pieces' boxes) from below."""
     from redsdf.model.fast import FastQuery
 
     groups = []
@@ -388,7 +428,8 @@ def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radi
         surface = None if surfaces is None else torch.as_tensor(surfaces[k], dtype=torch.float32)
         groups.append(LinkGroup(name, net.centre.detach().cpu().numpy().astype(float), float(net.length),
                                 query=fast, value=fast.value, net=net, label=labels[k] if labels else "",
-                                surface=surface, **far))
+                                surface=surface, boxes=None if boxes is None else torch.as_tensor(
+                                    boxes[k], dtype=torch.float32), **far))
     return LinkField(chain, groups, base, centre, radius, body_name, config, metadata, batched=batched)
 
 
@@ -433,17 +474,25 @@ def load(directory: Path, metadata: dict) -> LinkField:
     far = {} if any(a is None or r is None for a, r in zip(anchors, reaches)) else {"anchors": anchors,
                                                                                      "reaches": reaches}
     surfaces = [state.get(f"surface.{k}") for k in range(len(nets))]
+    boxes = [state.get(f"boxes.{k}") for k in range(len(nets))]
     return from_networks(chain, nets, names, base, centre, radius, metadata.get("body", {}).get("name", ""),
                          composition, kept, labels=labels,
-                         surfaces=None if any(p is None for p in surfaces) else surfaces, **far)
+                         surfaces=None if any(p is None for p in surfaces) else surfaces,
+                         boxes=None if any(b is None for b in boxes) else boxes, **far)
 
 
-def _repeated(anchors: torch.Tensor | None, count: int) -> torch.Tensor:
-    """(count, 3) anchors padded by repeating the first (which leaves every nearest vertex as it was); zeros for
-    a group without anchors, which is never asked for them (its reach is infinite)."""
-    if anchors is None:
+def _repeated(items: torch.Tensor | None, count: int) -> torch.Tensor:
+    """(count, ...) anchors or boxes padded by repeating the first (which leaves every nearest one as it was);
+    zeros for a group without anchors, which is never asked for them (its reach is infinite)."""
+    if items is None:
         return torch.zeros(count, 3)
-    return torch.cat([anchors, anchors[:1].expand(count - len(anchors), 3)])
+    return torch.cat([items, items[:1].expand(count - len(items), *items.shape[1:])])
+
+
+def _sphere_box(group: LinkGroup) -> torch.Tensor:
+    """(1, 2, 3) the box around a group's bounding sphere: a bound no tighter than the sphere's."""
+    centre = torch.as_tensor(np.asarray(group.centre), dtype=torch.float32)
+    return torch.stack([centre - group.radius, centre + group.radius])[None]
 
 
 def _exact_query(body) -> LinkQuery:

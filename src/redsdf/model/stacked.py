@@ -104,18 +104,18 @@ class StackedNetworks:
         ``torch.nonzero`` over a (networks, points) mask gives them)."""
         if len(x) == 0:
             return x.new_zeros(0), (x.new_zeros(0, 3) if gradient else None)
-        asked, counts = torch.unique_consecutive(nets, return_counts=True)
-        starts = torch.cumsum(counts, 0) - counts
-        slot = torch.repeat_interleave(torch.arange(len(asked)), counts)  # (P,) the batch entry of each pair
-        rank = torch.arange(len(x)) - starts[slot]  # (P,) its row there
-        rows = int(counts.max())
-        self.padding = 1 - len(x) / (len(asked) * rows)
-        batch = x.new_zeros(len(asked), rows, 3)
+        counts = torch.bincount(nets, minlength=self.count)
+        asked = torch.nonzero(counts).squeeze(1)
+        lookup = torch.cumsum(counts > 0, 0) - 1  # network -> its batch entry
+        slot = lookup[nets]  # (P,)
+        rank = torch.arange(len(x)) - (torch.cumsum(counts, 0) - counts)[nets]  # (P,) the pair's row in its entry
+        batches, rows = len(asked), int(counts.max())
+        self.padding = 1 - len(x) / (batches * rows)
+        batch = x.new_zeros(batches, rows, 3)
         batch[slot, rank] = x
-        take = (lambda t: t) if len(asked) == self.count else (lambda t: t.index_select(0, asked))
+        take = self._taker(asked)
         hidden = self._forward(batch, take)
-        f = torch.baddbmm(take(self.f_b).unsqueeze(2), hidden[-1], take(self.f_w)).squeeze(2)  # (B, M)
-        f = f[slot, rank]
+        f = torch.baddbmm(take(self.f_b).unsqueeze(2), hidden[-1], take(self.f_w))[slot, rank, 0]  # (P,)
         diff = x - self.centres[nets]
         radius = torch.linalg.vector_norm(diff, dim=1)
         prior_length = self.prior_lengths[nets]
@@ -132,25 +132,35 @@ class StackedNetworks:
         ab = torch.baddbmm(take(self.branch_out_b), u, take(self.branch_out_t))[slot, rank]  # (P, 2)
         scale = self.blend_scales[nets]
         sig = torch.sigmoid(ab)
-        alpha = torch.nn.functional.softplus(ab[:, 0]) + self.alpha_offset
-        gap = radius / scale - self.rho_low - self.rho_span * sig[:, 1]  # r / S - rho
+        alpha = torch.nn.functional.softplus(ab[:, 0]).add_(self.alpha_offset)
+        gap = torch.sub(radius / scale - self.rho_low, sig[:, 1], alpha=self.rho_span)  # r / S - rho
         s = torch.sigmoid(alpha * gap)
-        d = (1 - s) * f + s * radius
+        keep = 1 - s
+        d = torch.addcmul(s * radius, keep, f)  # (1 - s) f + s r
         if not gradient:
             return d, None
-        keep = 1 - s
-        g = (radius - f) * s * keep
-        c_alpha = g * gap * sig[:, 0]
-        c_rho = -g * alpha * self.rho_span * sig[:, 1] * (1 - sig[:, 1])
-        c_radial = s + g * alpha / scale
+        g = (radius - f).mul_(s).mul_(keep)  # (r - f) times sigmoid's derivative
+        c_radial = torch.addcmul(s, g, alpha / scale)
         if self.radial_prior:  # (1 - s) (x - x_c) / prior, f's own radial term
-            c_radial = c_radial + keep * radius / prior
-        seed = x.new_zeros(len(asked), rows, self.width)
-        seed[slot, rank] = keep.unsqueeze(1) * take(self.f_w_row)[slot, 0]
-        c_branch = x.new_zeros(len(asked), rows, 2)
-        c_branch[slot, rank] = torch.stack((c_alpha, c_rho), dim=1)
-        grad = self._backward(hidden, seed, (u, c_branch), take)[slot, rank]
-        return d, grad + diff * (c_radial / radius.clamp_min(1e-30)).unsqueeze(1)
+            c_radial = c_radial.addcmul_(keep, radius / prior)
+        # Per pair: the weights of da/dx, db/dx and df/dx in the backward pass, laid out as the batch
+        weights = x.new_zeros(batches, rows, 3)
+        sig_rho = sig[:, 1]
+        weights[slot, rank] = torch.stack((g * gap * sig[:, 0], -self.rho_span * g * alpha * sig_rho * (1 - sig_rho),
+                                           keep), dim=1)
+        seed = weights[:, :, 2:] * take(self.f_w_row)  # (B, M, w): dd/dh_K = (1 - s) L w_f
+        grad = self._backward(hidden, seed, (u, weights[:, :, :2]), take)[slot, rank]
+        return d, grad.addcmul_(diff, (c_radial / radius.clamp_min(1e-30)).unsqueeze(1))
+
+    def _taker(self, asked: Tensor):
+        """How to take the stacked tensors of the networks ``asked`` (B,): all of them as they are, one as a view,
+        several by one gather each."""
+        if len(asked) == self.count:
+            return lambda t: t
+        if len(asked) == 1:
+            k = int(asked[0])
+            return lambda t: t[k:k + 1]
+        return lambda t: t.index_select(0, asked)
 
     def _forward(self, batch: Tensor, take) -> list[Tensor]:
         """h_1 .. h_K, each (B, M, w), for the points ``batch`` (B, M, 3)."""
@@ -168,9 +178,14 @@ class StackedNetworks:
         for k in range(self.layers, 0, -1):  # grad holds dd/dh_k
             if k == self.branch_from and branch is not None:
                 u, c_branch = branch
-                grad_u = torch.bmm(c_branch, take(self.branch_out)).mul_(u > 0)
+                grad_u = _relu_backward(torch.bmm(c_branch, take(self.branch_out)), u)
                 grad.baddbmm_(grad_u, take(self.branch_in))
-            grad.mul_(hidden[k - 1] > 0)  # dd/dz_k
+            grad = _relu_backward(grad, hidden[k - 1])  # dd/dz_k
             if k > 1:
                 grad = torch.bmm(grad, take(self.hidden[k - 2]))  # dd/dh_{k-1}
         return torch.bmm(grad, take(self.first))
+
+
+def _relu_backward(grad: Tensor, activation: Tensor) -> Tensor:
+    """grad, zero where the ReLU output ``activation`` is 0 (ReLU's derivative, 0 at 0 as in torch), in one op."""
+    return torch.ops.aten.threshold_backward(grad, activation, 0.0)
