@@ -87,6 +87,26 @@ def test_point_robot_is_pushed_straight_away():
     assert_close(step.min_distance, 0.05, 1e-6, "nearest distance")
 
 
+def test_a_conservative_obstacle_is_pushed_from_its_margin_on():
+    """d - delta: a ball with a 5 cm margin pushes a point 0.15 m from its centre (5 cm from its surface) as if it
+    were at the surface, and reaches a point beyond kappa that the plain query leaves alone."""
+    class MarginBall(Ball):
+        safety_margin = 0.05
+
+    repulsion = RepulsionConfig(kappa=0.2, v_bar=1.0)
+    limits = (-np.ones(3) * 9, np.ones(3) * 9, np.ones(3) * 100)
+    plain = Controller(_PointRobot(), {}, [Obstacle("ball", MarginBall(), "point", ())], *limits, repulsion)
+    careful = Controller(_PointRobot(), {}, [Obstacle("ball", MarginBall(), "point", (), conservative=True)], *limits,
+                         repulsion)
+    near = np.array([0.15, 0, 0])
+    assert_close(plain.step(near, {}).qdot, [0.75, 0, 0], 1e-6, "plain: (kappa - 0.05) / kappa of v_bar")
+    assert_close(careful.step(near, {}).qdot, [1.0, 0, 0], 1e-6, "conservative: as at d = 0, v_bar")
+    assert_close(careful.step(near, {}).min_distance, 0.0, 1e-6, "the distance read, margin subtracted")
+    beyond = np.array([0.32, 0, 0])  # 0.22 m from the surface: past kappa, within kappa + margin
+    assert_close(plain.step(beyond, {}).qdot, [0, 0, 0], 1e-9, "plain: beyond kappa")
+    assert_close(careful.step(beyond, {}).qdot, [0.15, 0, 0], 1e-6, "conservative: 0.17 m read, 0.03 m inside kappa")
+
+
 class _PointRobot:
     joint_names = ("x", "y", "z")
 

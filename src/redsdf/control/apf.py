@@ -113,7 +113,9 @@ class Obstacle:
     ``joints`` names, for each of the field's joints (``field.joint_names`` order), the robot joint that feeds
     it; a field joint the robot does not control takes its value from ``held``. ``clearance`` (P,) metres is
     subtracted from the field's distance (the radius of a sphere centred on each point, for the sphere model).
-    ``repulsion`` is this obstacle's eq. 5-6 (None: the controller's). A ``moving`` obstacle is something else
+    ``repulsion`` is this obstacle's eq. 5-6 (None: the controller's). ``conservative`` reads the field's distance
+    minus its measured safety margin (``Field.safety_margin``: for a learned field, the margin below which the true
+    distance lies for 99.9 % of points near the body), so that the push starts that much earlier. A ``moving`` obstacle is something else
     than the robot (a person): its configuration (the field's q) and its pose come with every step
     (``Controller.step(..., observed=...)``), and ``joints`` stays empty.
     """
@@ -126,6 +128,7 @@ class Obstacle:
     clearance: np.ndarray | None = None
     repulsion: RepulsionConfig | None = None
     moving: bool = False
+    conservative: bool = False
 
 
 @dataclass
@@ -185,10 +188,11 @@ class Controller:
         self._field_q = [None if o.moving else self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
                            for o in self.obstacles]
-        # beyond kappa (plus a point's clearance) nothing pushes: a field may answer there by a cheaper value
-        # (Field.distance's cutoff)
+        # beyond kappa (plus a point's clearance, plus the margin a conservative query subtracts) nothing pushes: a
+        # field may answer there by a cheaper value (Field.distance's cutoff)
         self._cutoffs = [(o.repulsion or self.repulsion).kappa
-                         + (0.0 if o.clearance is None else float(np.max(o.clearance))) for o in self.obstacles]
+                         + (0.0 if o.clearance is None else float(np.max(o.clearance)))
+                         + (o.field.safety_margin if o.conservative else 0.0) for o in self.obstacles]
 
     def _q_map(self, obstacle: Obstacle) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Template (field dof,), columns of the field fed from q, and the q indices feeding them."""
@@ -261,7 +265,8 @@ class Controller:
                 template, fed, index = q_map
                 field_q = torch.from_numpy(template.copy())
                 field_q[fed] = q32[index]
-                distance, gradient = obstacle.field.distance(x, field_q, cutoff=cutoff)
+                distance, gradient = obstacle.field.distance(x, field_q, cutoff=cutoff,
+                                                             conservative=obstacle.conservative)
             if clearance is not None:
                 distance = distance - clearance
             if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
@@ -296,5 +301,6 @@ class Controller:
         field_q, pose = observed[obstacle.name]
         pose = torch.as_tensor(np.asarray(pose, dtype=np.float64), dtype=torch.float32)
         rotation, translation = pose[:3, :3], pose[:3, 3]
-        distance, gradient = obstacle.field.distance((x - translation) @ rotation, np.asarray(field_q), cutoff=cutoff)
+        distance, gradient = obstacle.field.distance((x - translation) @ rotation, np.asarray(field_q), cutoff=cutoff,
+                                                     conservative=obstacle.conservative)
         return distance, gradient @ rotation.T

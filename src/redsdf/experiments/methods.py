@@ -9,17 +9,21 @@ A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``)
 - ``exact``: the exact mesh distance of each arm's points to body + other arm (not mirrored): what a learned
   field could at best give, at the cost of the meshes.
 - ``none``: the PID alone.
+
+A learned distance's method may end in ``+margin`` (``redsdf-cautious+margin``): its queries are conservative, the
+model's measured safety margin subtracted (``Obstacle.conservative``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.wbc import HANDS, JOINTS
+from redsdf.model.field import Field
 
 DISTANCES = ("redsdf", "spheres", "exact")
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
@@ -47,12 +51,27 @@ class PoIConfig:
     seed: int = 0
 
 
+MARGIN = "+margin"  # the suffix of a method whose learned field is queried conservatively
+
+
+def split_margin(method: str) -> tuple[str, bool]:
+    """(the method without ``+margin``, whether it had it); ValueError where a method without a learned field
+    asks for a margin."""
+    if not method.endswith(MARGIN):
+        return method, False
+    base = method[:-len(MARGIN)]
+    if not base.startswith("redsdf"):
+        raise ValueError(f"'{method}': only a learned field (redsdf) has a safety margin to query by")
+    return base, True
+
+
 def parse_method(method: str, presets: dict[str, dict[str, RepulsionConfig]] | None = None
                  ) -> tuple[str, RepulsionConfig | None]:
     """(distance model, repulsion) of a method name, ``none`` or ``<distance>-<preset>`` of ``presets`` (default:
     whole-body control's); ValueError listing the names for an unknown one. A name may also be
     ``<distance>:<kappa>:<v_bar>`` for a setting of one's own (tuning)."""
     presets = PRESETS if presets is None else presets
+    method = split_margin(method)[0]
     if method == "none":
         return "none", None
     if ":" in method:
@@ -71,7 +90,7 @@ class WholeBodyControllers:
     """Builds the controller of any method for TIAGo++, sharing the robot, its points and the loaded models."""
 
     def __init__(self, body, dt: float, poi: PoIConfig | None = None, pid: PIDConfig | None = None,
-                 model: str = "tiago-self"):
+                 model: "str | Field" = "tiago-self"):
         self.body, self.dt, self.poi, self.pid, self.model = body, dt, poi or PoIConfig(), pid, model
         chain = body.chain.restricted(list(body.link_names), JOINTS)
         self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
@@ -87,6 +106,8 @@ class WholeBodyControllers:
     def controller(self, method: str) -> Controller:
         distance, repulsion = parse_method(method)
         groups, obstacles = self._obstacles_for(distance)
+        if split_margin(method)[1]:
+            obstacles = [replace(o, conservative=True) for o in obstacles]
         kinematics = PointKinematics(self.body.chain, JOINTS, {**self.hand_points, **groups})
         return Controller(kinematics, {side: f"{side}_hand" for side in HANDS}, obstacles, self.lower, self.upper,
                           self.max_speed, repulsion=repulsion, pid=self.pid, dt=self.dt)
@@ -106,7 +127,7 @@ class WholeBodyControllers:
         import redsdf
         from redsdf.model.field import MirroredField
 
-        model = redsdf.load(self.model)  # body + left arm, q = torso + left arm
+        model = self.model if isinstance(self.model, Field) else redsdf.load(self.model)  # body + left arm
         if tuple(model.joint_names) != self._arm_joints("left"):
             raise ValueError(f"model '{self.model}' is not a TIAGo++ self-collision model (body + left arm): its "
                              f"joints are {', '.join(model.joint_names)}")

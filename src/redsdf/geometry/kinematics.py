@@ -306,6 +306,8 @@ class Chain:
                 needed.add(link)
                 link = self.parent_of(link)
         joints = [j for j in self.joints.values() if j.child in needed]
+        if not joints:
+            return self
         names = {j.name for j in joints}
         if joint_names is None:
             joint_names = tuple(n for n in self.joint_names if n in names)

@@ -112,8 +112,7 @@ class LinkField(Field):
         self.radius = float(radius)
         self._centre_root = (self._centre - self._base_translation) @ self._base_rotation  # x_c in the root frame
         # The kinematics of the groups' frames alone: fixed links between them folded away, far fewer products
-        self._pose_chain = chain.restricted(sorted({g.name for g in self.groups}, key=chain.link_index.get),
-                                            chain.joint_names)
+        self._pose_chain = _frames_chain(chain, [g.name for g in self.groups])
         self._frames = np.array([self._pose_chain.link_index[g.name] for g in self.groups])
         self._group_centres = torch.tensor(np.array([g.centre for g in self.groups]), dtype=torch.float32)
         self._group_radii = torch.tensor([g.radius for g in self.groups], dtype=torch.float32)
@@ -479,6 +478,13 @@ def load(directory: Path, metadata: dict) -> LinkField:
                          composition, kept, labels=labels,
                          surfaces=None if any(p is None for p in surfaces) else surfaces,
                          boxes=None if any(b is None for b in boxes) else boxes, **far)
+
+
+def _frames_chain(chain: Chain, frames: list[str]) -> Chain:
+    """The part of ``chain`` that carries ``frames``, with the same q: the chain itself where that part would
+    drop a joint of q (or hold no joint at all)."""
+    part = chain.restricted(sorted(set(frames), key=chain.link_index.get))
+    return part if part.joint_names == chain.joint_names and part.joints else chain
 
 
 def _repeated(items: torch.Tensor | None, count: int) -> torch.Tensor:

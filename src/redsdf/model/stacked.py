@@ -13,11 +13,12 @@ backward, with the formulas of ``redsdf.model.fast`` (its module docstring deriv
     branch    (a, b) = V2 relu(V1 h_B + c1) + c2;   d = (1 - s) f + s r   (eq. 1-2)
     backward  e_K = (1 - s) L w_f,  e_{k-1} = (m_k * e_k) W_k,  dd/dx = (m_1 * e_1) W_1x + c_r (x - x_c) / r
 
-Cost per candidate pair, hidden width w and K layers: 2 (K - 1) w^2 multiply-adds forward and as many backward
-(4 (K - 1) w^2 FLOPs each way), plus 2 (3 + 32) w for the first layer and the branch. For the shipped 128 x 5
-networks that is 0.55 MFLOP per pair with the gradient, 0.27 without. Padding adds the pairs the largest network
-has over the others', which ``StackedNetworks.padding`` reports; the number of candidates per point is set by
-the pruning (``LinkField``), measured on control states in benchmarks/bench_wbc_step.py.
+Cost per candidate pair, hidden width w and K layers: (K - 1) w^2 multiply-adds forward and as many backward
+(2 (K - 1) w^2 FLOPs each way), plus (3 + 32 + 1) w each way for the first layer, the branch and f. For the 128 x 5
+networks of the shipped TIAGo++ model that is 0.28 MFLOP per pair with the gradient, 0.14 without
+(``flops_per_pair``); the 256 x 5 single network costs 1.1 MFLOP per point. Padding adds the pairs the largest
+network has over the others' (``padding``, and ``counts`` over all passes); the number of candidates per point is
+set by the pruning (``LinkField._candidates``), measured on control states by benchmarks/bench_wbc_step.py.
 """
 
 from __future__ import annotations
@@ -91,12 +92,13 @@ class StackedNetworks:
         self.prior_lengths = torch.tensor([float(net.length) for net in nets])  # (G,) metres
         self.blend_scales = torch.tensor([float(net.blend_scale) for net in nets])  # (G,) metres per unit of rho
         self.padding = 0.0  # share of the last pass's rows that were padding
+        self.counts = {"passes": 0, "pairs": 0, "rows": 0}  # totals over every pass, for benchmarks
 
     def flops_per_pair(self, gradient: bool = True) -> int:
         """FLOPs of one candidate pair at the stacked width (module docstring)."""
         w, k = self.width, self.layers
-        forward = 2 * (k - 1) * w * w + 2 * 3 * w + 2 * 32 * w + 2 * w
-        return forward + (2 * (k - 1) * w * w + 2 * 3 * w + 2 * 32 * w if gradient else 0)
+        one_way = 2 * (k - 1) * w * w + 2 * (3 + 32 + 1) * w
+        return one_way * (2 if gradient else 1)
 
     def __call__(self, x: Tensor, nets: Tensor, gradient: bool = True) -> tuple[Tensor, Tensor | None]:
         """Distance (P,) metres and gradient (P, 3) (None without ``gradient``) of pair p's network nets[p] at
@@ -111,6 +113,9 @@ class StackedNetworks:
         rank = torch.arange(len(x)) - (torch.cumsum(counts, 0) - counts)[nets]  # (P,) the pair's row in its entry
         batches, rows = len(asked), int(counts.max())
         self.padding = 1 - len(x) / (batches * rows)
+        self.counts["passes"] += 1
+        self.counts["pairs"] += len(x)
+        self.counts["rows"] += batches * rows
         batch = x.new_zeros(batches, rows, 3)
         batch[slot, rank] = x
         take = self._taker(asked)
