@@ -10,6 +10,8 @@
     python benchmarks/make_shipped_models.py train human OUT --from-data --minutes 30 --held-out-clips HELD_OUT
     python benchmarks/make_shipped_models.py links human OUT_LINKS --from-data OUT --links human-urdf-links \
         --held-out-clips HELD_OUT     # the per-link human's groups, asked within the clips' range
+    # per-link checkpoints made before the pruning bounds were kept: the same networks, re-saved with them
+    python benchmarks/make_shipped_models.py bounds human src/redsdf/pretrained/human-urdf-links
     # then a second run of each from the first one's weights, data in OUT2/data (a link to OUT/data):
     python benchmarks/make_shipped_models.py train tiago-self OUT2 --init OUT --lr 3e-4 --minutes 30
     python benchmarks/make_shipped_models.py train human OUT2 --range-fraction 0.4 --init OUT --lr 3e-4 --minutes 30
@@ -44,7 +46,7 @@ def shipped_train_config(lr: float = 1e-3, init: str | None = None) -> TrainConf
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("stage", choices=("data", "train", "links"))
+    parser.add_argument("stage", choices=("data", "train", "links", "bounds"))
     parser.add_argument("body", help="preset: tiago-self or human")
     parser.add_argument("out", type=Path)
     parser.add_argument("--configs", type=int, default=800)
@@ -58,6 +60,14 @@ def main() -> None:
     parser.add_argument("--links", help="links: the per-link model whose groups are asked within the new limits")
     parser.add_argument("--held-out-clips", type=Path, help="train: evaluate on 200 poses of these clips instead")
     args = parser.parse_args()
+    if args.stage == "bounds":  # a per-link checkpoint in OUT re-saved with its networks' pruning bounds
+        import redsdf
+        from redsdf.fit import body_for
+        from redsdf.fit_links import with_bounds
+
+        model = redsdf.load(str(args.out))
+        with_bounds(model, body_for(model)).save(args.out)
+        return
     if args.from_data is not None:
         from redsdf.geometry.articulated import body_from_spec
 

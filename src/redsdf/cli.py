@@ -575,7 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "paper's Table I (top)")
     wb.add_argument("--episodes", type=int, default=1000, help="episodes per method (paper: 1000)")
     wb.add_argument("--methods", nargs="+", default=[], help=f"of: {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR "
-                    "(default: the paper's five and the exact distance at both presets)")
+                    "(default: the paper's five and the exact distance at both presets); a redsdf method ending in "
+                    "+margin queries the model conservatively, its measured safety margin subtracted")
     wb.add_argument("--out", required=True, help="folder for episodes, table and pictures (an interrupted run "
                     "there resumes)")
     wb.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")

@@ -250,3 +250,27 @@ def compose_and_evaluate(body, out: str | os.PathLike, config: LinkFitConfig, ne
 def _links_of(body, network: LinkNetwork) -> tuple[str, ...]:
     """The links of the rigid group that holds ``network``."""
     return next(g.links for g in body.rigid_groups() if g.frame == network.frame)
+
+
+def with_bounds(model, body):
+    """``model`` (a LinkField of ``body``) with each network's piece boxes and surface anchors, the bounds that
+    prune its queries, computed from the body: for per-link checkpoints made before the bounds were kept. The
+    networks, and so every answer, stay as they were; only fewer networks are asked."""
+    from redsdf.model.links import LinkField
+
+    max_area = model.metadata.get("training", {}).get("max_area")
+    networks = link_networks(body, max_area)
+    labels = [g.label or g.name for g in model.groups]
+    if labels != [n.label for n in networks]:
+        raise ValueError(f"the model's networks ({', '.join(labels)}) are not those of body '{body.name}'")
+    for group, network in zip(model.groups, networks):
+        group.surface = torch_tensor(surface_anchors(network.body))
+        group.boxes = torch_tensor(piece_boxes(network.body))
+    return LinkField(model.chain, model.groups, model._base, model.centre, model.radius, model.body_name,
+                     model.config, model.metadata)
+
+
+def torch_tensor(array: np.ndarray):
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32))

@@ -277,7 +277,9 @@ def _hull(link: str, below: list[str], geometry: dict, chain: Chain, poses: np.n
     to_link = np.linalg.inv(poses[chain.link_index[link]])
     vertices = [mesh.vertices @ (to_link @ poses[chain.link_index[b]])[:3, :3].T
                 + (to_link @ poses[chain.link_index[b]])[:3, 3] for b in below for mesh in geometry[b]]
-    return trimesh.convex.convex_hull(np.concatenate(vertices))
+    # Rounded to a nanometre first: the hull of nearly coplanar points (a finger's flat sides) changes its
+    # triangles with the last bits of the kinematics' products, and with them the body's fingerprint
+    return trimesh.convex.convex_hull(np.round(np.concatenate(vertices), 9))
 
 
 _ANCHORS = 64  # surface points per link for the upper bound of ArticulatedDistance.query

@@ -129,7 +129,7 @@ class LinkField(Field):
         self._anchors = torch.stack([_repeated(g.anchors, width) for g in self.groups])  # (G, K, 3)
         # Points on each group's surface (its hull's vertices lie on it too); a group with neither is bounded by
         # its sphere's far side, its centre plus its radius
-        surfaces = [g.surface if g.surface is not None else g.anchors for g in self.groups]
+        surfaces = [g.surface if g.surface is not None else _every_kth(g.anchors, 64) for g in self.groups]
         width = max([len(p) for p in surfaces if p is not None], default=1)
         self._surface = torch.stack([_repeated(p, width) if p is not None else
                                      torch.as_tensor(np.asarray(g.centre), dtype=torch.float32).expand(width, 3)
@@ -485,6 +485,11 @@ def _frames_chain(chain: Chain, frames: list[str]) -> Chain:
     drop a joint of q (or hold no joint at all)."""
     part = chain.restricted(sorted(set(frames), key=chain.link_index.get))
     return part if part.joint_names == chain.joint_names and part.joints else chain
+
+
+def _every_kth(points: torch.Tensor | None, most: int) -> torch.Tensor | None:
+    """At most about ``most`` of ``points`` (every k-th): any subset of surface points still bounds from above."""
+    return None if points is None else points[::max(1, -(-len(points) // most))]
 
 
 def _repeated(items: torch.Tensor | None, count: int) -> torch.Tensor:
