@@ -115,6 +115,21 @@ def test_every_method_parses_and_a_wrong_one_is_named():
     assert parse_method("exact:0.2:1.5")[1].kappa == 0.2
     with pytest.raises(ValueError, match="unknown method 'redsdf-fast'"):
         parse_method("redsdf-fast")
+    assert parse_method("redsdf-cautious+margin") == parse_method("redsdf-cautious")
+    with pytest.raises(ValueError, match="only a learned field"):
+        parse_method("spheres-task+margin")
+
+
+def test_a_margin_method_queries_its_obstacles_conservatively():
+    from redsdf.experiments.methods import WholeBodyControllers
+    from redsdf.geometry.articulated import load_articulated
+
+    builder = WholeBodyControllers(load_articulated("tiago"), 1 / 60, model="tiago-self-links")
+    plain, careful = builder.controller("redsdf-cautious"), builder.controller("redsdf-cautious+margin")
+    assert [o.conservative for o in plain.obstacles] == [False, False]
+    assert [o.conservative for o in careful.obstacles] == [True, True]
+    margin = careful.obstacles[0].field.safety_margin
+    assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
 
 
 def test_wbc_command_end_to_end(tmp_path, capsys):

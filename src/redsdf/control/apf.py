@@ -161,8 +161,9 @@ class Controller:
             does not dilute a near one's push (a keep-out distance then holds whatever else the point avoids).
     """
 
-    LIMIT_TOLERANCE = 1e-3  # rad or m: q this close outside a limit is read at the limit (position control
-    # overshoots it by about 1e-5 here); farther out is a fault
+    LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit. Position control carried
+    # arm_left_6_joint 1e-3 past its limit in a plain reaching episode, which a tolerance of 1e-3 turned into a fault
+    # that stopped the robot for good; a joint 1 degree past its limit is a motor overshoot, not a broken sensor
 
     def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
                  upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
