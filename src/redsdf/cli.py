@@ -322,7 +322,7 @@ def _fit_links(args, body) -> None:
         config = replace(config, composition=replace(config.composition, smooth=args.smooth))
     if args.max_area is not None:
         config = replace(config, max_area=args.max_area if args.max_area > 0 else None)
-    config = replace(config, workers=args.workers or 1)
+    config = replace(config, workers=args.workers or os.cpu_count() or 1)
     report = fit_links(body, args.out, config)
     print(format_report(report), end="")
     print(f"per-link model, report and pictures in {args.out}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Callable, Iterator
 
 from redsdf.errors import InputError
@@ -30,13 +31,28 @@ def _processes(function: Callable, arguments: list[tuple], workers: int) -> Iter
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn, not fork: the parent holds Open3D and torch thread pools, which do not survive a fork
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_exit_with_parent, initargs=(os.getpid(),))
     try:
         futures = [pool.submit(function, *args) for args in arguments]
         for future in as_completed(futures):
             yield future.result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In a worker: end when the process that started it is gone (killed, not just interrupted), so that no
+    orphan goes on writing into a folder that a resumed run is writing into too."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def _ray(function: Callable, arguments: list[tuple], address: str) -> Iterator:
