@@ -12,9 +12,16 @@ with R the body's bounding radius and (alpha, rho) fixed (``CompositionConfig``)
 where its data reached (``LinkGroup.reach``, the far rows' outer edge: 5 of its radii); beyond, the distance to
 the nearest vertex of its convex hull takes over (an upper bound whose relative error falls as size^2 / distance^2),
 handed over linearly in the last fifth of the reach. The groups' own networks blend into their own centres'
-distances there, which is off by up to a group's radius: on TIAGo++ 5.9 % at 3 to 5 body radii. A group whose bounding sphere
-lies farther from x than the nearest group's far side cannot hold the minimum and is not asked; beyond the
-blend (s = 1 to float32) no group is. The gradient in x is each group's gradient turned back into the base
+distances there, which is off by up to a group's radius: on TIAGo++ 5.9 % at 3 to 5 body radii.
+
+A group may be served by several networks in its frame, each learned on a cluster of its whole closed pieces
+(``redsdf.geometry.bodies.split_by_place``): the minimum over them is still the union, so nothing below tells a
+cluster from a group, and "group" means either. Branch and bound picks the networks to ask, in one round: a
+network whose nearest piece box (or bounding sphere) lies farther from x than the nearest of all networks' surface
+anchors (points on their surfaces: an upper bound of the body's distance) cannot hold the minimum, nor one that
+lies beyond a cutoff (a controller's kappa), and beyond the blend (s = 1 to float32) none is asked. All the
+candidate (point, network) pairs then go through one stacked pass (``redsdf.model.stacked``): one batched product
+per layer, value and gradient in closed form. The gradient in x is each group's gradient turned back into the base
 frame; the gradient in q is -(grad_x d_g) . J_g(x), with J_g(x) the velocity of x as a point fixed to the
 group (the closed-form point Jacobians of the chain). With ``smooth`` > 0 the minimum is the smooth one,
 -k log sum exp(-d_g / k), so that the gradient stays continuous across link boundaries.
