@@ -226,10 +226,10 @@ class LinkField(Field):
         if not gradient:
             return distance, None, None
         link_gradient = (weights.unsqueeze(-1) * gradients).sum(dim=0)
-        if beyond.any():  # the bound's outward direction, turned into the root frame
+        if beyond.any():  # the nearest sphere's outward direction (cheap: no push is made there), in the root frame
             rows = torch.nonzero(beyond).squeeze(1)
             k = bounding[rows]
-            direction_local = self._bound_direction(k, local[k, rows], offsets[k, rows])
+            direction_local = offsets[k, rows] / offsets[k, rows].norm(dim=1, keepdim=True).clamp_min(1e-12)
             turn = rotation[0, k] if one_q else rotation[rows, k]
             link_gradient[rows] = (turn @ direction_local.unsqueeze(-1)).squeeze(-1)
         direction = offset / reach.clamp_min(1e-12).unsqueeze(1)
@@ -287,20 +287,6 @@ class LinkField(Field):
         and minima run over whole rows, not over short runs of three or K)."""
         outside = torch.maximum(self._box_low - local, local - self._box_high).clamp_min_(0)  # (3, G, K, N)
         return (outside * outside).sum(dim=0).amin(dim=1).sqrt_()
-
-    def _bound_direction(self, group: torch.Tensor, x: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
-        """(P, 3) unit outward direction of the bound from below that answers points x (P, 3) beyond a cutoff, in
-        the frame of their nearest group ``group`` (P,): from its nearest piece box where that bound is the larger,
-        else from its bounding sphere's centre (``offset``: x minus that centre)."""
-        direction = offset / offset.norm(dim=1, keepdim=True).clamp_min(1e-12)
-        if self._boxes is None:
-            return direction
-        boxes = self._boxes[group]  # (P, K, 2, 3)
-        away = x[:, None] - torch.maximum(torch.minimum(x[:, None], boxes[:, :, 1]), boxes[:, :, 0])  # from each box
-        gap, nearest = away.norm(dim=2).min(dim=1)
-        by_box = away[torch.arange(len(x)), nearest] / gap.clamp_min(1e-12).unsqueeze(1)
-        box_wins = gap > offset.norm(dim=1) - self._group_radii[group]
-        return torch.where(box_wins.unsqueeze(1), by_box, direction)
 
     def _candidates(self, local: torch.Tensor, lower: torch.Tensor, near: torch.Tensor, cutoff: float) -> torch.Tensor:
         """(G, N) bool mask of the groups to ask (branch and bound in one round): at each point to answer (``near``),
