@@ -88,9 +88,9 @@ class StackedNetworks:
         self.branch_out_t = stack("branch_out", (branch, 2), transpose=True)  # (G, 32, 2)
         self.branch_out = self.branch_out_t.transpose(1, 2).contiguous()  # (G, 2, 32)
         self.branch_out_b = stack("branch_out_b", (2,)).unsqueeze(1)  # (G, 1, 2)
-        self.centres = torch.stack([w["centre"] for w in folded])  # (G, 3) metres
-        self.prior_lengths = torch.tensor([float(net.length) for net in nets])  # (G,) metres
-        self.blend_scales = torch.tensor([float(net.blend_scale) for net in nets])  # (G,) metres per unit of rho
+        self.centres = torch.stack([w["centre"] for w in folded]).unsqueeze(1)  # (G, 1, 3) metres
+        self.prior_lengths = torch.tensor([[float(net.length)] for net in nets])  # (G, 1) metres
+        self.blend_scales = torch.tensor([[float(net.blend_scale)] for net in nets])  # (G, 1) metres per unit of rho
         self.padding = 0.0  # share of the last pass's rows that were padding
         self.counts = {"passes": 0, "pairs": 0, "rows": 0}  # totals over every pass, for benchmarks
 
@@ -119,43 +119,45 @@ class StackedNetworks:
         batch = x.new_zeros(batches, rows, 3)
         batch[slot, rank] = x
         take = self._taker(asked)
-        hidden = self._forward(batch, take)
-        f = torch.baddbmm(take(self.f_b).unsqueeze(2), hidden[-1], take(self.f_w))[slot, rank, 0]  # (P,)
-        diff = x - self.centres[nets]
-        radius = torch.linalg.vector_norm(diff, dim=1)
-        prior_length = self.prior_lengths[nets]
+        # Everything per pair is computed in the padded (B, M) layout and gathered once at the end: fewer small
+        # operations than gathering and scattering between the layers and the blend
+        diff = batch - take(self.centres)  # (B, M, 3)
+        radius = torch.linalg.vector_norm(diff, dim=2)  # (B, M)
+        prior_length = take(self.prior_lengths)  # (B, 1)
         prior = torch.sqrt(radius * radius + prior_length * prior_length)
+        hidden = self._forward(batch, take)
+        f = torch.baddbmm(take(self.f_b).unsqueeze(2), hidden[-1], take(self.f_w)).squeeze(2)  # (B, M)
         if self.radial_prior:
             f = f + prior
         if not self.blend:
             if not gradient:
-                return f, None
+                return f[slot, rank], None
             seed = take(self.f_w_row).expand(-1, rows, -1).clone()
-            grad = self._backward(hidden, seed, None, take)[slot, rank]
-            return f, grad + diff / prior.unsqueeze(1) if self.radial_prior else grad
+            grad = self._backward(hidden, seed, None, take)
+            if self.radial_prior:
+                grad = grad + diff / prior.unsqueeze(2)
+            return f[slot, rank], grad[slot, rank]
         u = torch.baddbmm(take(self.branch_in_b), hidden[self.branch_from - 1], take(self.branch_in_t)).relu_()
-        ab = torch.baddbmm(take(self.branch_out_b), u, take(self.branch_out_t))[slot, rank]  # (P, 2)
-        scale = self.blend_scales[nets]
+        ab = torch.baddbmm(take(self.branch_out_b), u, take(self.branch_out_t))  # (B, M, 2)
+        scale = take(self.blend_scales)  # (B, 1)
         sig = torch.sigmoid(ab)
-        alpha = torch.nn.functional.softplus(ab[:, 0]).add_(self.alpha_offset)
-        gap = torch.sub(radius / scale - self.rho_low, sig[:, 1], alpha=self.rho_span)  # r / S - rho
+        alpha = torch.nn.functional.softplus(ab[..., 0]).add_(self.alpha_offset)
+        gap = torch.sub(radius / scale - self.rho_low, sig[..., 1], alpha=self.rho_span)  # r / S - rho
         s = torch.sigmoid(alpha * gap)
         keep = 1 - s
         d = torch.addcmul(s * radius, keep, f)  # (1 - s) f + s r
         if not gradient:
-            return d, None
+            return d[slot, rank], None
         g = (radius - f).mul_(s).mul_(keep)  # (r - f) times sigmoid's derivative
         c_radial = torch.addcmul(s, g, alpha / scale)
         if self.radial_prior:  # (1 - s) (x - x_c) / prior, f's own radial term
             c_radial = c_radial.addcmul_(keep, radius / prior)
-        # Per pair: the weights of da/dx, db/dx and df/dx in the backward pass, laid out as the batch
-        weights = x.new_zeros(batches, rows, 3)
-        sig_rho = sig[:, 1]
-        weights[slot, rank] = torch.stack((g * gap * sig[:, 0], -self.rho_span * g * alpha * sig_rho * (1 - sig_rho),
-                                           keep), dim=1)
-        seed = weights[:, :, 2:] * take(self.f_w_row)  # (B, M, w): dd/dh_K = (1 - s) L w_f
-        grad = self._backward(hidden, seed, (u, weights[:, :, :2]), take)[slot, rank]
-        return d, grad.addcmul_(diff, (c_radial / radius.clamp_min(1e-30)).unsqueeze(1))
+        sig_rho = sig[..., 1]
+        c_branch = torch.stack((g * gap * sig[..., 0], -self.rho_span * g * alpha * sig_rho * (1 - sig_rho)), dim=2)
+        seed = keep.unsqueeze(2) * take(self.f_w_row)  # (B, M, w): dd/dh_K = (1 - s) L w_f
+        grad = self._backward(hidden, seed, (u, c_branch), take)
+        grad = grad.addcmul_(diff, (c_radial / radius.clamp_min(1e-30)).unsqueeze(2))
+        return d[slot, rank], grad[slot, rank]
 
     def _taker(self, asked: Tensor):
         """How to take the stacked tensors of the networks ``asked`` (B,): all of them as they are, one as a view,
