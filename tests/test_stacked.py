@@ -53,6 +53,21 @@ def test_stacked_pass_equals_each_networks_fused_query():
     assert stacked.flops_per_pair() > stacked.flops_per_pair(gradient=False) > 2 * 3 * 32 * 32
 
 
+def test_gathered_weights_are_kept_for_recent_sets_and_bounded():
+    nets = [_random_net(16, k) for k in range(5)]
+    stacked = StackedNetworks(nets)
+    x = torch.tensor(np.random.default_rng(1).normal(0, 0.3, (40, 3)), dtype=torch.float32)
+    sets = [(1, 2), (0, 3), (2, 4), (0, 1, 4), (1, 2)]
+    answers = []
+    for owners in sets:
+        nets_of = torch.as_tensor(np.sort(np.resize(owners, 40)))
+        answers.append(stacked(x, nets_of))
+        assert sum(map(len, stacked._gathered)) <= 2 * len(nets), "at most twice the weights, gathered"
+    for a, b in zip(answers[0], answers[-1]):
+        assert torch.equal(a, b), "the same set of networks asked again: the same answer"
+    assert list(stacked._gathered)[-1] == (1, 2), "the set asked last is the newest"
+
+
 def test_stacked_networks_refuse_what_cannot_stack():
     with pytest.raises(ValueError, match="static"):
         StackedNetworks([ReDSDFNet(ReDSDFConfig(hidden=8), dof=2)])

@@ -93,6 +93,7 @@ class StackedNetworks:
         self.blend_scales = torch.tensor([[float(net.blend_scale)] for net in nets])  # (G, 1) metres per unit of rho
         self.padding = 0.0  # share of the last pass's rows that were padding
         self.counts = {"passes": 0, "pairs": 0, "rows": 0}  # totals over every pass, for benchmarks
+        self._gathered: dict[tuple, dict[int, Tensor]] = {}  # the stacked tensors of recent sets of networks
 
     def flops_per_pair(self, gradient: bool = True) -> int:
         """FLOPs of one candidate pair at the stacked width (module docstring)."""
@@ -161,13 +162,28 @@ class StackedNetworks:
 
     def _taker(self, asked: Tensor):
         """How to take the stacked tensors of the networks ``asked`` (B,): all of them as they are, one as a view,
-        several by one gather each."""
+        several by a gather each. Gathers are kept for the sets of networks asked last (a controller asks the same
+        few networks step after step; at 128 wide a gather of two networks' weights cost as much as their products),
+        at most twice the networks' own weights in all."""
         if len(asked) == self.count:
             return lambda t: t
         if len(asked) == 1:
             k = int(asked[0])
             return lambda t: t[k:k + 1]
-        return lambda t: t.index_select(0, asked)
+        key = tuple(asked.tolist())
+        store = self._gathered.pop(key, None)
+        if store is None:
+            store = {}
+            while self._gathered and sum(map(len, self._gathered)) + len(key) > 2 * self.count:
+                self._gathered.pop(next(iter(self._gathered)))  # the set asked longest ago
+        self._gathered[key] = store  # now the newest
+
+        def take(t: Tensor) -> Tensor:
+            got = store.get(id(t))
+            if got is None:
+                got = store[id(t)] = t.index_select(0, asked)
+            return got
+        return take
 
     def _forward(self, batch: Tensor, take) -> list[Tensor]:
         """h_1 .. h_K, each (B, M, w), for the points ``batch`` (B, M, 3)."""
