@@ -216,7 +216,10 @@ class LinkField(Field):
             group = rows = torch.zeros(0, dtype=torch.long)
         if len(rows):  # the candidate pairs, sorted by group
             d, g = self._ask(group, local[group, rows], gradient)
-            distances[group, rows] = d
+            # Outside all of a network's piece boxes the truth is at least the nearest box's distance: a network
+            # reading less (a learned field far from its own data) is raised to it
+            floor = lower[group, rows]
+            distances[group, rows] = torch.where(floor > 0, torch.maximum(d, floor), d)
             if gradient:  # back to the root frame: grad_root = R grad_local
                 turn = rotation[0, group] if one_q else rotation[rows, group]
                 gradients[group, rows] = (turn @ g.unsqueeze(-1)).squeeze(-1)
