@@ -110,7 +110,8 @@ def test_batched_pass_equals_the_group_by_group_reference(tiago_links):
 
 
 def test_pruning_never_changes_the_minimum(tiago_links):
-    """Against every group asked at every point: the minimum of the groups' own answers."""
+    """Against every group asked at every point: the minimum of the groups' own answers, each no nearer than its
+    bounding sphere (the composition's floor outside a group's bounds)."""
     model, _ = tiago_links
     body = load_articulated("tiago-self")
     q = sample_configurations(body, 1, seed=7)[0][0]
@@ -121,10 +122,14 @@ def test_pruning_never_changes_the_minimum(tiago_links):
                          model._base, model.centre, model.radius, model.body_name, NO_BLEND)
     poses = model._pose_chain.forward(torch.tensor(q[None], dtype=torch.float32))[0, model._frames]
     root = torch.from_numpy(x)  # the chain's root is the base frame for TIAGo++
-    every = torch.stack([g.query(((root - p[:3, 3]) @ p[:3, :3]).contiguous())[0]
-                         for g, p in zip(model.groups, poses)])
+    answers = []
+    for g, p in zip(model.groups, poses):
+        local = ((root - p[:3, 3]) @ p[:3, :3]).contiguous()
+        floor = (local - torch.as_tensor(g.centre, dtype=torch.float32)).norm(dim=1) - g.radius
+        d = g.query(local)[0]
+        answers.append(torch.where(floor > 0, torch.maximum(d, floor), d))  # no nearer than its bounding sphere
     d, _ = unpruned.distance(x, q)
-    assert_close(d, every.min(dim=0).values.numpy(), 2e-6, "pruned minimum against the full minimum")
+    assert_close(d, torch.stack(answers).min(dim=0).values.numpy(), 2e-6, "pruned minimum against the full one")
 
 
 def _spheres(centres, radii) -> Body:
