@@ -73,8 +73,7 @@ def main() -> None:
     every = max(1, env.config.steps * args.episodes // args.states)
     states = control_states(env, driver, args.driver, args.episodes, every)
     env.close()
-    links = redsdf.load(args.links)
-    models = {"single": args.single, "per-link": links}
+    models = {"single": args.single, "per-link": args.links}  # loaded per preset: its pass counts its own pairs
     if args.voxels:
         start = time.perf_counter()
         models["voxels"] = voxel_link_field(load_articulated("tiago-self"), spacing=args.voxels)
@@ -82,6 +81,7 @@ def main() -> None:
     controllers = {}
     for preset in args.presets:
         for name, model in models.items():
+            model = redsdf.load(model) if name == "per-link" else model
             controllers[f"{name}-{preset}"] = WholeBodyControllers(env.body, env.config.dt, model=model).controller(
                 f"redsdf-{preset}")
         for distance in ("exact", "spheres"):
