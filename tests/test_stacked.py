@@ -9,14 +9,13 @@ import trimesh
 
 import redsdf
 from conftest import assert_close
-from redsdf.geometry.articulated import ArticulatedBody, load_articulated, sample_configurations
+from redsdf.geometry.articulated import load_articulated
 from redsdf.geometry.bodies import Body, piece_boxes, split_by_place
-from redsdf.geometry.urdf import BodySpec
 from redsdf.model.fast import FastQuery
 from redsdf.model.links import CompositionConfig, LinkField, LinkGroup, from_networks
 from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
 from redsdf.model.stacked import StackedNetworks
-from redsdf.surface import sample_posed, surface_anchors
+from redsdf.surface import surface_anchors
 
 NO_BLEND = CompositionConfig(blend_radii=1e6)
 
@@ -85,17 +84,24 @@ def tiago_links():
 
 
 def _near_arm(body, q, count, seed):
-    """Points 2 to 20 cm from the posed body, as a controller's points of interest beside it."""
+    """Points 2 to 20 cm from the posed body, as a controller's points of interest beside it (trimesh's sampling:
+    these tests need no ray casting)."""
     rng = np.random.default_rng(seed)
-    points, normals = sample_posed(body, q, count, seed=seed)
-    return (points + normals * rng.uniform(0.02, 0.2, (len(points), 1))).astype(np.float32)
+    mesh = body.posed(q).as_mesh()
+    points, faces = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    return (points + mesh.face_normals[faces] * rng.uniform(0.02, 0.2, (len(points), 1))).astype(np.float32)
+
+
+def _configurations(body, count, seed):
+    """(count, dof) uniform within the joint limits (self-collision does not matter to these comparisons)."""
+    return np.random.default_rng(seed).uniform(body.limits[:, 0], body.limits[:, 1], (count, body.dof))
 
 
 def test_batched_pass_equals_the_group_by_group_reference(tiago_links):
     model, reference = tiago_links
     body = load_articulated("tiago-self")
     rng = np.random.default_rng(1)
-    configurations = sample_configurations(body, 3, seed=5)[0]
+    configurations = _configurations(body, 3, seed=5)
     for k, q in enumerate(configurations):
         random_points = rng.uniform(-1, 1, (400, 3)).astype(np.float32) * [0.7, 0.7, 0.8] + [0, 0, 0.8]
         for x in (random_points, _near_arm(body, q, 132, seed=k)):
@@ -114,7 +120,7 @@ def test_pruning_never_changes_the_minimum(tiago_links):
     bounding sphere (the composition's floor outside a group's bounds)."""
     model, _ = tiago_links
     body = load_articulated("tiago-self")
-    q = sample_configurations(body, 1, seed=7)[0][0]
+    q = _configurations(body, 1, seed=7)[0]
     rng = np.random.default_rng(2)
     x = np.concatenate([_near_arm(body, q, 300, seed=3),
                         rng.uniform(-1, 1, (300, 3)) * [0.8, 0.8, 1.0] + [0, 0, 0.8]]).astype(np.float32)

@@ -40,8 +40,10 @@ def sample_dense(body: Body, count: int, seed: int = 0) -> tuple[np.ndarray, np.
 
 def surface_anchors(body: Body, count: int = 48, seed: int = 0) -> np.ndarray:
     """(count, 3) float32 points on ``body``'s surface, metres, spread by farthest-point sampling: the nearest one
-    bounds the distance to the body from above (a per-link query prunes its candidates by it)."""
-    points = sample_dense(body, 40 * count, seed=seed)[0]
+    bounds the distance to the body from above (a per-link query prunes its candidates by it). Points of a part
+    that lie inside another part bound it too (a path to them crosses the surface), so no inside test is made:
+    trimesh's sampling alone, no ray casting."""
+    points = trimesh.sample.sample_surface(body.as_mesh(), 40 * count, seed=seed)[0]
     chosen = [0]
     gap = np.linalg.norm(points - points[0], axis=1)
     for _ in range(min(count, len(points)) - 1):
