@@ -264,13 +264,13 @@ def with_bounds(model, body):
     if labels != [n.label for n in networks]:
         raise ValueError(f"the model's networks ({', '.join(labels)}) are not those of body '{body.name}'")
     for group, network in zip(model.groups, networks):
-        group.surface = torch_tensor(surface_anchors(network.body))
-        group.boxes = torch_tensor(piece_boxes(network.body))
+        group.surface = _as_tensor(surface_anchors(network.body))
+        group.boxes = _as_tensor(piece_boxes(network.body))
     return LinkField(model.chain, model.groups, model._base, model.centre, model.radius, model.body_name,
                      model.config, model.metadata)
 
 
-def torch_tensor(array: np.ndarray):
+def _as_tensor(array: np.ndarray):
     import torch
 
     return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
