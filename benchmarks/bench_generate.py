@@ -16,7 +16,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from redsdf.generate import ArticulatedDataConfig, human_data_config, make_shard
+from redsdf.data.generate import ArticulatedDataConfig, human_data_config, make_shard
 from redsdf.geometry.urdf import spec_for
 
 AUTHORS_RATE = 10_000 / (2.5 * 3600 * 12)  # configurations per second per core

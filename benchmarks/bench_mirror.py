@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 import redsdf
-from redsdf.evaluate import EvalConfig, evaluate_configurations, format_report
+from redsdf.evaluation.evaluate import EvalConfig, evaluate_configurations, format_report
 from redsdf.geometry.articulated import load_articulated, sample_configurations
 from redsdf.model.field import ExactField, MirroredField
 

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_query.py --threads 1 2 --repeats 200 --mesh table --json query.json
 
-A thin shell over ``redsdf.bench.benchmark`` (see there for what is timed and how); it prints markdown
+A thin shell over ``redsdf.evaluation.bench.benchmark`` (see there for what is timed and how); it prints markdown
 tables and, with ``--json``, saves the numbers. Run it on a quiet machine: other jobs on the same cores
 make every number, and above all the 99th percentiles and the two-thread times, larger and erratic.
 """
@@ -13,7 +13,7 @@ import argparse
 import json
 
 from redsdf.atomic import write_text
-from redsdf.bench import SIZES, benchmark, format_benchmark
+from redsdf.evaluation.bench import SIZES, benchmark, format_benchmark
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -22,10 +22,10 @@ import numpy as np
 
 
 def centre_distance() -> None:
-    from redsdf.augment import ECOMANN_LEVELS, pca_step
+    from redsdf.data.augment import ECOMANN_LEVELS, pca_step
     from redsdf.geometry.bodies import load_body
     from redsdf.geometry.exact import ExactDistance
-    from redsdf.surface import sample_dense
+    from redsdf.data.surface import sample_dense
 
     for name in ("table", "human"):
         body = load_body(name)
@@ -48,8 +48,8 @@ def ecomann_sheets(body_name: str, model_path: str) -> None:
     import redsdf
     from redsdf.geometry.bodies import Body, load_body
     from redsdf.geometry.exact import ExactDistance
-    from redsdf.pictures import level_set_mesh
-    from redsdf.surface import sample_dense
+    from redsdf.evaluation.pictures import level_set_mesh
+    from redsdf.data.surface import sample_dense
 
     body, model = load_body(body_name), redsdf.load(model_path)
     mesh = level_set_mesh(model, body.centre, body.radius, level=0.0, resolution=96)
@@ -68,12 +68,12 @@ def sphere_prior(data: str, model: str, loss: str) -> None:
     import torch
     import trimesh
 
-    from redsdf.dataset import SurfaceDataConfig, build_static
-    from redsdf.evaluate import EvalConfig, evaluate
+    from redsdf.data.dataset import SurfaceDataConfig, build_static
+    from redsdf.evaluation.evaluate import EvalConfig, evaluate
     from redsdf.geometry.bodies import Body
-    from redsdf.loss import LossConfig
+    from redsdf.training.loss import LossConfig
     from redsdf.model import ReDSDFConfig
-    from redsdf.train import TrainConfig, train
+    from redsdf.training.train import TrainConfig, train
 
     torch.set_num_threads(1)
     body = Body("sphere", (trimesh.creation.icosphere(subdivisions=4, radius=0.3),))

@@ -31,7 +31,7 @@ CARRY_BYTES = 56 * 2**20  # of the device's 64 MiB working-tree limit, the rest 
 
 def pack(runs: list[Path], out: Path) -> None:
     """Subsample every dataset of ``runs`` into ``out``/RUN/..., the rows shared out by each dataset's size."""
-    from redsdf.dataset import Dataset, DatasetWriter
+    from redsdf.data.dataset import Dataset, DatasetWriter
 
     datasets = {}
     for run in runs:
@@ -66,10 +66,10 @@ def train_all(packed: Path, minutes: float, tar_path: Path, device: str = "cuda"
 
     from make_shipped_models import shipped_train_config
 
-    from redsdf.dataset import Dataset
-    from redsdf.fit import timed
-    from redsdf.fit_links import LinkFitConfig
-    from redsdf.train import train
+    from redsdf.data.dataset import Dataset
+    from redsdf.fitting.fit import timed
+    from redsdf.fitting.links import LinkFitConfig
+    from redsdf.training.train import train
 
     runs = sorted(p for p in packed.iterdir() if p.is_dir())
     share = minutes / len(runs)
@@ -98,9 +98,10 @@ def finish(tar_path: Path, runs_root: Path, configs: int = 200) -> None:
     """Unpack the GPU's models into RUN/gpu (a per-link run's groups into RUN/gpu/groups) and evaluate them."""
     from dataclasses import replace
 
-    from redsdf.evaluate import EvalConfig, evaluate_configurations
-    from redsdf.fit import body_for, held_out_configurations, record_evaluation
-    from redsdf.fit_links import compose_and_evaluate, group_networks, link_budget
+    from redsdf.evaluation.evaluate import EvalConfig, evaluate_configurations
+    from redsdf.evaluation.evaluate import body_for
+    from redsdf.fitting.fit import held_out_configurations, record_evaluation
+    from redsdf.fitting.links import compose_and_evaluate, group_networks, link_budget
     from redsdf.model import checkpoint
 
     with tarfile.open(tar_path) as tar:

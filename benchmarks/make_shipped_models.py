@@ -29,13 +29,13 @@ import json
 import time
 from pathlib import Path
 
-from redsdf.dataset import Dataset
-from redsdf.evaluate import EvalConfig, evaluate_configurations
-from redsdf.fit import record_evaluation, timed
-from redsdf.generate import ArticulatedDataConfig, build_articulated, human_data_config
+from redsdf.data.dataset import Dataset
+from redsdf.evaluation.evaluate import EvalConfig, evaluate_configurations
+from redsdf.fitting.fit import record_evaluation, timed
+from redsdf.data.generate import ArticulatedDataConfig, build_articulated, human_data_config
 from redsdf.geometry.articulated import load_articulated, sample_configurations
 from redsdf.model.redsdf import ReDSDFConfig
-from redsdf.train import TrainConfig, train
+from redsdf.training.train import TrainConfig, train
 
 
 def shipped_train_config(lr: float = 1e-3, init: str | None = None) -> TrainConfig:
@@ -62,8 +62,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.stage == "bounds":  # a per-link checkpoint in OUT re-saved with its networks' pruning bounds
         import redsdf
-        from redsdf.fit import body_for
-        from redsdf.fit_links import with_bounds
+        from redsdf.evaluation.evaluate import body_for
+        from redsdf.fitting.links import with_bounds
 
         model = redsdf.load(str(args.out))
         with_bounds(model, body_for(model)).save(args.out)

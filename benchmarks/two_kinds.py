@@ -5,7 +5,7 @@
 
 For each body: the evaluation each run recorded (eval.json: the same 200 held-out configurations, seed
 [0, 1000003]), the safety margin, the model's size on disk, and the query time of 132 points with gradient at
-one thread, both models and the exact distance timed in turn in one run (``redsdf.bench.compare_models``).
+one thread, both models and the exact distance timed in turn in one run (``redsdf.evaluation.bench.compare_models``).
 With --voxels, a voxel cache of the exact distance (``redsdf.model.voxels``, one grid per rigid group, 10 cm
 padding) is built, evaluated on the same configurations and timed beside them.
 The markdown table goes to --out; --grid draws the first pair's pictures (reference configuration) in rows.
@@ -19,8 +19,8 @@ import tempfile
 from pathlib import Path
 
 from redsdf.atomic import write_text
-from redsdf.bench import compare_models
-from redsdf.compare import TABLE_COLUMNS, figure_grid
+from redsdf.evaluation.bench import compare_models
+from redsdf.fitting.compare import TABLE_COLUMNS, figure_grid
 
 KINDS = ("single network", "per-link")
 GRID = (("zero_level.png", "0-level mesh"), ("slice_x.png", "x plane"), ("slice_y.png", "y plane"),
@@ -30,8 +30,9 @@ GRID = (("zero_level.png", "0-level mesh"), ("slice_x.png", "x plane"), ("slice_
 def voxel_report(runs: tuple[Path, Path], spacing: float, out: Path):
     """The voxel cache of the first run's body (``spacing`` metres, 10 cm padding) and its evaluation on the
     same held-out configurations, kept in ``out`` (voxels-eval.json) so that a rerun only rebuilds the grids."""
-    from redsdf.evaluate import EvalConfig, evaluate_configurations, write_report
-    from redsdf.fit import body_for, held_out_configurations
+    from redsdf.evaluation.evaluate import EvalConfig, evaluate_configurations, write_report
+    from redsdf.evaluation.evaluate import body_for
+    from redsdf.fitting.fit import held_out_configurations
     from redsdf.model import checkpoint
     from redsdf.model.voxels import voxel_link_field
 

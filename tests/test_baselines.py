@@ -7,11 +7,11 @@ import pytest
 import torch
 from torch.nn.utils import parametrize
 
-from redsdf.augment import deepsdf_samples, ecomann_samples, pca_normals, pca_step
-from redsdf.loss import DeepSDFLossConfig, ECoMaNNLossConfig, deepsdf_loss, ecomann_loss
+from redsdf.data.augment import deepsdf_samples, ecomann_samples, pca_normals, pca_step
+from redsdf.training.loss import DeepSDFLossConfig, ECoMaNNLossConfig, deepsdf_loss, ecomann_loss
 from redsdf.model.baselines import DeepSDFConfig, DeepSDFNet, ECoMaNNConfig, ECoMaNNNet
 from redsdf.model.field import FieldOutput
-from redsdf.surface import sample_dense
+from redsdf.data.surface import sample_dense
 from conftest import assert_close
 
 RADIUS = 0.3  # metres: the conftest sphere (icosphere, subdivisions 4, whose face centres sag 0.34 mm inside)

@@ -81,7 +81,7 @@ def looks_complete(folder: Path) -> list[str]:
 
 
 def all_rows(data: Path) -> np.ndarray:
-    from redsdf.dataset import Dataset
+    from redsdf.data.dataset import Dataset
 
     dataset = Dataset(data)
     return dataset.take(np.arange(len(dataset)))
@@ -211,7 +211,7 @@ def test_train_writes_a_loadable_checkpoint_of_the_box(model, data, capsys):
 
 
 def test_eval_writes_a_report_with_the_three_bands(capsys, work, model, box_mesh):
-    from redsdf.evaluate import EvalConfig, evaluate
+    from redsdf.evaluation.evaluate import EvalConfig, evaluate
     from redsdf.geometry.bodies import load_body
 
     report_path, markdown = work / "eval" / "report.json", work / "eval" / "report.md"

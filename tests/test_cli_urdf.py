@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import redsdf
-from redsdf.dataset import Dataset
+from redsdf.data.dataset import Dataset
 from redsdf.errors import InputError
 from test_cli import assert_one_line_error, run
 

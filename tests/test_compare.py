@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from redsdf.cli import main
-from redsdf.compare import VARIANTS, CompareConfig, train_config
+from redsdf.fitting.compare import VARIANTS, CompareConfig, train_config
 
 
 def test_variants_change_only_what_they_name():

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from redsdf.augment import along_normals, downsample, levels_for
-from redsdf.dataset import ROW, Dataset, DatasetWriter, SurfaceDataConfig, build_static, make_rows
+from redsdf.data.augment import along_normals, downsample, levels_for
+from redsdf.data.dataset import ROW, Dataset, DatasetWriter, SurfaceDataConfig, build_static, make_rows
 from redsdf.errors import DatasetError
 from redsdf.geometry.bodies import Body
-from redsdf.surface import sample_dense
+from redsdf.data.surface import sample_dense
 
 
 def test_sphere_keeps_levels_inside_radius_and_rejects_past_centre():

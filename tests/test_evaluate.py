@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from redsdf.evaluate import EvalConfig, compare
+from redsdf.evaluation.evaluate import EvalConfig, compare
 
 
 def _truth(d_true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -40,7 +40,7 @@ def test_far_sub_bands_split_by_distance_from_the_centre_in_radii():
 
 
 def test_safety_margin_is_the_quantile_of_the_overestimate_near_the_surface():
-    from redsdf.evaluate import safety_margin
+    from redsdf.evaluation.evaluate import safety_margin
 
     rng = np.random.default_rng(0)
     true = rng.uniform(-0.1, 0.3, 200_000)

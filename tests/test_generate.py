@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from conftest import assert_close
-from redsdf.dataset import Dataset
-from redsdf.generate import ArticulatedDataConfig, build_articulated, make_shard
+from redsdf.data.dataset import Dataset
+from redsdf.data.generate import ArticulatedDataConfig, build_articulated, make_shard
 from redsdf.geometry.articulated import ArticulatedBody
 from redsdf.geometry.urdf import BodySpec
 
@@ -44,7 +44,7 @@ def test_rows_carry_their_configuration_and_labels_hold_at_it(two_link, tmp_path
 
 def test_level_labels_are_the_papers(two_link, tmp_path):
     """With labels="level" every near-surface row is labelled with its level, as the authors did."""
-    from redsdf.generate import PAPER_ROBOT_LEVELS
+    from redsdf.data.generate import PAPER_ROBOT_LEVELS
 
     dataset = build_articulated(two_link, tmp_path / "data", ArticulatedDataConfig(**SMALL, labels="level",
                                                                                      far_fraction=0), workers=1,

@@ -25,7 +25,7 @@ def two_link(two_link_urdf) -> ArticulatedBody:
 
 
 def _points_around(body, q, count=600, spread=0.15, seed=0) -> np.ndarray:
-    from redsdf.surface import sample_posed
+    from redsdf.data.surface import sample_posed
 
     rng = np.random.default_rng(seed)
     points, _ = sample_posed(body, q, count, seed=seed)
@@ -218,7 +218,7 @@ def test_voxel_link_field_composes_grids_through_the_kinematics(two_link):
 
 
 def test_beyond_its_reach_a_group_answers_by_its_hull_vertices(two_link):
-    from redsdf.fit_links import hull_vertices
+    from redsdf.fitting.links import hull_vertices
 
     groups = two_link.rigid_groups()
     plain = _random_link_field(two_link)

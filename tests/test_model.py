@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from redsdf.errors import CheckpointError, InputError
-from redsdf.loss import LossConfig, normal_terms, redsdf_loss, tangent_part
+from redsdf.training.loss import LossConfig, normal_terms, redsdf_loss, tangent_part
 from redsdf.model import LearnedField, ReDSDFConfig, ReDSDFNet, checkpoint
 from conftest import assert_close, assert_imports_none
 
@@ -182,11 +182,11 @@ def test_checkpoint_errors(tmp_path):
 
 
 def test_model_stage_imports_no_simulator_or_plotting():
-    assert_imports_none(("redsdf", "redsdf.model", "redsdf.loss", "redsdf.train"), ("pybullet", "open3d", "matplotlib"))
+    assert_imports_none(("redsdf", "redsdf.model", "redsdf.training.loss", "redsdf.training.train"), ("pybullet", "open3d", "matplotlib"))
 
 
 def test_signed_normal_term_sees_the_sign_that_the_papers_ignores():
-    from redsdf.loss import normal_term
+    from redsdf.training.loss import normal_term
 
     n = torch.tensor([[0.0, 0.0, 1.0]])
     for gradient, signed, paper in (([0.0, 0.0, 1.0], 0.0, 0.0), ([0.0, 0.0, -1.0], 4.0, 0.0),

@@ -121,7 +121,7 @@ def test_pose_limits_narrow_the_body(short_clip):
 
 def test_data_from_clip_poses(tmp_path, short_clip):
     """The data's configurations are the given poses, in order, and their file is part of the identity."""
-    from redsdf.generate import ArticulatedDataConfig, build_articulated
+    from redsdf.data.generate import ArticulatedDataConfig, build_articulated
 
     _, clip = short_clip
     poses = clip_poses([clip], 3, seed=1)

@@ -11,7 +11,7 @@ import pytest
 import torch
 import trimesh
 
-from redsdf import pictures
+from redsdf.evaluation import pictures
 from redsdf.errors import InputError, RedsdfError
 from redsdf.geometry.bodies import Body
 from redsdf.model.field import Field
@@ -204,7 +204,7 @@ def test_pictures_stay_headless(tmp_path):
     script = f"""
 import sys
 import numpy as np
-from redsdf import pictures
+from redsdf.evaluation import pictures
 assert "matplotlib" not in sys.modules and "skimage" not in sys.modules, "heavy import at module level"
 sys.path.insert(0, {str(Path(__file__).parent)!r})
 from test_pictures import SphereField, CENTRE, RADIUS

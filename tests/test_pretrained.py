@@ -5,7 +5,7 @@ import json
 import pytest
 
 import redsdf
-from redsdf.evaluate import EvalConfig, evaluate
+from redsdf.evaluation.evaluate import EvalConfig, evaluate
 from redsdf.geometry.bodies import demo_body
 from redsdf.model.checkpoint import PRETRAINED
 
@@ -27,7 +27,7 @@ def test_shipped_model_matches_its_report(name):
 
 @pytest.mark.parametrize("name", ["tiago-self", "tiago-self-links", "human-urdf", "human-urdf-links"])
 def test_shipped_articulated_model_matches_its_report(name):
-    from redsdf.evaluate import evaluate_configurations
+    from redsdf.evaluation.evaluate import evaluate_configurations
     from redsdf.geometry.articulated import body_from_spec, sample_configurations
 
     model = redsdf.load(name)
@@ -46,7 +46,7 @@ def test_shipped_articulated_model_matches_its_report(name):
 @pytest.mark.parametrize("name", ["human-motion-links", "human-motion"])
 def test_shipped_motion_model_matches_its_report(name):
     """The human over motion poses, on poses of a clip no model saw (seed 3000000), within its accepted range."""
-    from redsdf.evaluate import evaluate_configurations
+    from redsdf.evaluation.evaluate import evaluate_configurations
     from redsdf.geometry.articulated import body_from_spec
     from redsdf.motion import PickPlaceConfig, PickPlaceGenerator, clip_poses
 

@@ -66,7 +66,7 @@ def test_smpl_body_poses_its_mesh_and_gives_exact_distance(smpl_dir):
 
 
 def test_data_human_with_smpl_files(smpl_dir, tmp_path, capsys):
-    from redsdf.dataset import Dataset
+    from redsdf.data.dataset import Dataset
 
     code, out, err = run(capsys, "data", "human", "--smpl", smpl_dir, "--out", tmp_path / "data", "--configs", "2",
                          "--configs-per-shard", "1", "--points", "1000", "--workers", "1")
@@ -77,7 +77,7 @@ def test_data_human_with_smpl_files(smpl_dir, tmp_path, capsys):
 
 def test_amass_clips_feed_the_smpl_body(smpl_dir, tmp_path, capsys):
     """An AMASS-style file becomes a clip of the SMPL body, and its frames become the data's poses."""
-    from redsdf.dataset import Dataset
+    from redsdf.data.dataset import Dataset
     from redsdf.motion import read_clip
 
     rng = np.random.default_rng(1)

@@ -7,7 +7,7 @@ import torch
 from conftest import assert_close
 from redsdf.geometry.articulated import load_articulated
 from redsdf.model.spheres import sphere_distance, tiago_spheres
-from redsdf.surface import sample_posed
+from redsdf.data.surface import sample_posed
 
 
 def test_sphere_distance_is_signed_with_unit_normals():

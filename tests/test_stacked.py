@@ -15,7 +15,7 @@ from redsdf.model.fast import FastQuery
 from redsdf.model.links import CompositionConfig, LinkField, LinkGroup, from_networks
 from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
 from redsdf.model.stacked import StackedNetworks
-from redsdf.surface import surface_anchors
+from redsdf.data.surface import surface_anchors
 
 NO_BLEND = CompositionConfig(blend_radii=1e6)
 

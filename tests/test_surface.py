@@ -8,7 +8,7 @@ import trimesh
 
 from redsdf.errors import InputError
 from redsdf.geometry.bodies import Body
-from redsdf.surface import sample_dense, sample_sensor
+from redsdf.data.surface import sample_dense, sample_sensor
 
 RADIUS = 0.3
 HALF = np.array([0.2, 0.15, 0.1])  # half extents of the test box, metres

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from redsdf.dataset import SurfaceDataConfig, build_static
+from redsdf.data.dataset import SurfaceDataConfig, build_static
 from redsdf.errors import RedsdfError
-from redsdf.evaluate import EvalConfig, evaluate
+from redsdf.evaluation.evaluate import EvalConfig, evaluate
 from redsdf.model import ReDSDFConfig
-from redsdf.train import TrainConfig, train
+from redsdf.training.train import TrainConfig, train
 
 TINY = ReDSDFConfig(hidden=64, layers=3, branch=16, branch_from=2)
 
@@ -97,7 +97,7 @@ def test_trained_blend_is_off_on_the_surface_and_hands_over_far_away(sphere_data
 
 def test_distance_only_loss_skips_the_gradient(sphere_data, tmp_path):
     """Issue 9: at normal weight 0 no gradient is built (no double backward); a share trains the others."""
-    from redsdf.loss import LossConfig
+    from redsdf.training.loss import LossConfig
 
     assert LossConfig(normal_weight=0.0).gradient_share == 0.0
     assert LossConfig(normal_share=0.25).gradient_share == 0.25
@@ -135,7 +135,7 @@ def test_checkpoint_is_chosen_on_near_surface_validation_error(sphere_data, tmp_
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_training_on_cuda_writes_a_cpu_checkpoint(tmp_path, sphere_body):
-    from redsdf.dataset import SurfaceDataConfig, build_static
+    from redsdf.data.dataset import SurfaceDataConfig, build_static
 
     dataset = build_static(sphere_body, tmp_path / "data", SurfaceDataConfig(surface_points=2000))
     model = train(dataset, tmp_path / "model", TrainConfig(epochs=2, steps_per_epoch=3, batch_size=256,

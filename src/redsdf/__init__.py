@@ -4,7 +4,10 @@
     d, grad = model.distance(x)        # x (N, 3) metres; q (dof,) for articulated bodies
 """
 
+from redsdf import _moved
 from redsdf.model.checkpoint import load
+
+_moved.install()
 
 __version__ = "0.1.0"
 __all__ = ["__version__", "load"]

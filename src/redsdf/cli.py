@@ -76,7 +76,7 @@ def _add_data_options(parser: argparse.ArgumentParser) -> None:
 
 
 def cmd_data_mesh(args) -> None:
-    from redsdf.dataset import SurfaceDataConfig, build_static
+    from redsdf.data.dataset import SurfaceDataConfig, build_static
     from redsdf.geometry.bodies import load_body
 
     body = load_body(args.mesh)
@@ -119,7 +119,7 @@ def _articulated_data_config(args, base):
 
 
 def cmd_data_urdf(args, human: bool = False) -> None:
-    from redsdf.generate import ArticulatedDataConfig, build_articulated, human_data_config
+    from redsdf.data.generate import ArticulatedDataConfig, build_articulated, human_data_config
 
     if human and args.smpl:
         from redsdf.geometry.smpl import SmplBody, SmplSpec
@@ -194,7 +194,7 @@ def cmd_clips(args) -> None:
 
 
 def cmd_train(args) -> None:
-    from redsdf.train import TrainConfig, train
+    from redsdf.training.train import TrainConfig, train
 
     model = train(args.data, args.out, _train_config(args, TrainConfig()))
     record = model.metadata["training"]
@@ -205,8 +205,8 @@ def cmd_train(args) -> None:
 
 def cmd_eval(args) -> None:
     import redsdf
-    from redsdf.evaluate import EvalConfig, evaluate, evaluate_configurations, format_report, write_report
-    from redsdf.fit import body_for, check_body
+    from redsdf.evaluation.evaluate import EvalConfig, evaluate, evaluate_configurations, format_report, write_report
+    from redsdf.evaluation.evaluate import body_for, check_body
 
     model = redsdf.load(args.model)
     body = body_for(model, args.mesh)
@@ -222,7 +222,7 @@ def cmd_eval(args) -> None:
         report = evaluate(model, body, config=config)
     write_report(report, args.json, args.markdown)
     if args.record:
-        from redsdf.fit import record_evaluation
+        from redsdf.fitting.fit import record_evaluation
 
         record_evaluation(model, Path(args.model), report)
     print(format_report(report), end="")
@@ -232,7 +232,7 @@ def _held_out(args, model, body):
     """Configurations training never saw: the test split of the training data, or fresh ones."""
     import numpy as np
 
-    from redsdf.fit import held_out_configurations
+    from redsdf.fitting.fit import held_out_configurations
 
     if args.clips:
         from redsdf.motion import clip_poses, read_clips
@@ -240,7 +240,7 @@ def _held_out(args, model, body):
         clips = [c.for_body(body.joint_names) for _, c in read_clips(args.clips)]
         return clip_poses(clips, args.configs, seed=args.seed)
     if args.test_split:
-        from redsdf.dataset import Dataset
+        from redsdf.data.dataset import Dataset
 
         record = model.metadata.get("training", {})
         if "data_path" not in record:
@@ -254,8 +254,8 @@ def _held_out(args, model, body):
 
 def cmd_plot(args) -> None:
     import redsdf
-    from redsdf.fit import body_for
-    from redsdf.pictures import write_pictures
+    from redsdf.evaluation.evaluate import body_for
+    from redsdf.evaluation.pictures import write_pictures
 
     model = redsdf.load(args.model)
     body = body_for(model, args.mesh)
@@ -269,8 +269,8 @@ def cmd_plot(args) -> None:
 
 
 def cmd_fit(args) -> None:
-    from redsdf.evaluate import format_report
-    from redsdf.fit import budget, fit
+    from redsdf.evaluation.evaluate import format_report
+    from redsdf.fitting.fit import budget, fit
 
     if args.mesh == "urdf":
         if not args.urdf:
@@ -291,8 +291,8 @@ def cmd_fit(args) -> None:
 
 
 def cmd_fit_urdf(args) -> None:
-    from redsdf.evaluate import format_report
-    from redsdf.fit import articulated_budget, fit_articulated
+    from redsdf.evaluation.evaluate import format_report
+    from redsdf.fitting.fit import articulated_budget, fit_articulated
 
     body = _articulated_body(args, args.urdf)
     if args.kind == "links":
@@ -310,8 +310,8 @@ def cmd_fit_urdf(args) -> None:
 
 
 def _fit_links(args, body) -> None:
-    from redsdf.evaluate import format_report
-    from redsdf.fit_links import fit_links, link_budget
+    from redsdf.evaluation.evaluate import format_report
+    from redsdf.fitting.links import fit_links, link_budget
 
     config = link_budget(args.budget)
     config = replace(config, data=_data_config(args, config.data), train=_train_config(args, config.train))
@@ -329,9 +329,9 @@ def _fit_links(args, body) -> None:
 
 
 def cmd_compare(args) -> None:
-    from redsdf.compare import CompareConfig, compare, format_table
-    from redsdf.dataset import SurfaceDataConfig
-    from redsdf.evaluate import EvalConfig
+    from redsdf.fitting.compare import CompareConfig, compare, format_table
+    from redsdf.data.dataset import SurfaceDataConfig
+    from redsdf.evaluation.evaluate import EvalConfig
 
     config = CompareConfig(methods=tuple(m.strip() for m in args.methods.split(",")), minutes=args.minutes,
                            data=_data_config(args, SurfaceDataConfig()), threads=args.threads,
@@ -351,7 +351,7 @@ def cmd_compare(args) -> None:
 
 def cmd_bench(args) -> None:
     from redsdf.atomic import write_text
-    from redsdf.bench import benchmark, compare_models, format_benchmark, format_comparison
+    from redsdf.evaluation.bench import benchmark, compare_models, format_benchmark, format_comparison
 
     if args.compare:
         result = compare_models(args.compare, points=args.points, repeats=args.repeats, threads=args.threads[0])
@@ -525,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--q", type=float, nargs="+", help="configuration of an articulated body (default: zero)")
     pl.set_defaults(run=cmd_plot)
 
-    from redsdf.compare import VARIANTS
+    from redsdf.fitting.compare import VARIANTS
 
     cp = commands.add_parser("compare", help="ReDSDF, its ablations, DeepSDF and ECoMaNN on one mesh, same budget")
     cp.add_argument("mesh", help="mesh file or demo name (table, human)")

@@ -172,7 +172,7 @@ class ECoMaNNConfig:
 class ECoMaNNNet(_FramedNet):
     """ECoMaNN's h(x): an MLP with tanh hidden layers whose 0-level set is the surface (ECoMaNN's method).
 
-    Trained with ``redsdf.loss.ecomann_loss`` on ``redsdf.augment.ecomann_samples``, h is the signed offset
+    Trained with ``redsdf.training.loss.ecomann_loss`` on ``redsdf.data.augment.ecomann_samples``, h is the signed offset
     along the normal within the augmented shell, in metres; outside the shell nothing constrains it, and the
     far field is whatever the tanh network extrapolates (the ReDSDF paper's point about this baseline).
     """

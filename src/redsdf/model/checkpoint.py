@@ -6,22 +6,15 @@ import json
 import os
 from pathlib import Path
 
-import torch
-
-from redsdf.atomic import atomic_path, write_text
 from redsdf.errors import CheckpointError
-from redsdf.model.field import LearnedField
-from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
-
 from redsdf.model.baselines import DeepSDFConfig, DeepSDFNet, ECoMaNNConfig, ECoMaNNNet
+from redsdf.model.field import LearnedField
+from redsdf.model.files import FORMAT, LINKS, METADATA, kept_metadata, read_weights, write
+from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
 
 # Every architecture a checkpoint may hold, by the name written in model.json.
 ARCHITECTURES = {"redsdf": (ReDSDFConfig, ReDSDFNet), "deepsdf": (DeepSDFConfig, DeepSDFNet),
                  "ecomann": (ECoMaNNConfig, ECoMaNNNet)}
-WEIGHTS = "model.safetensors"
-METADATA = "model.json"
-FORMAT = "redsdf-checkpoint"
-FORMAT_VERSION = 1
 
 
 def network_for(config, dof: int = 0):
@@ -36,23 +29,13 @@ def _architecture_name(net) -> str:
     return next(name for name, (_, net_type) in ARCHITECTURES.items() if isinstance(net, net_type))
 
 
-def save(model: LearnedField, directory: str | os.PathLike, extra: dict | None = None) -> Path:
-    """Write ``directory``/model.safetensors and model.json (architecture, x_c, body, input layout, ``extra``).
-
-    Both files are written under temporary names and renamed, metadata last, so that a reader never
-    sees new weights with old metadata marked complete.
-    """
-    from safetensors.torch import save_file
-
-    from redsdf.model.links import LinkField
-
-    if isinstance(model, LinkField):  # the per-link kind writes its groups and kinematics
+def save(model, directory: str | os.PathLike, extra: dict | None = None) -> Path:
+    """Write ``directory``/model.safetensors and model.json (architecture, x_c, body, input layout, ``extra``),
+    under temporary names and renamed, metadata last. A per-link model writes its groups and kinematics."""
+    if hasattr(model, "groups"):  # the per-link kind (LinkField) writes itself
         return model.save(directory, extra)
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     net = model.net
     metadata = {
-        "format": FORMAT, "version": FORMAT_VERSION,
         "architecture": {"name": _architecture_name(net), **net.config.to_dict(), "dof": net.dof},
         "body": model.metadata.get("body", {"name": model.body_name}),
         "input": {"x": "metres, body base frame, shape (N, 3)", "joint_names": list(model.joint_names),
@@ -60,15 +43,12 @@ def save(model: LearnedField, directory: str | os.PathLike, extra: dict | None =
                   "q_low": net.q_low.tolist(), "q_high": net.q_high.tolist()},
     }
     # What the network itself says (architecture, input, x_c) wins over metadata carried from a loaded file.
-    carried = {k: v for k, v in model.metadata.items() if k not in metadata and k not in ("joint_units",)}
+    carried = {k: v for k, v in model.metadata.items() if k not in metadata and k not in ("joint_units", "format",
+                                                                                       "version")}
     metadata = {**carried, **metadata, "centre": net.centre.tolist(), "length_scale": float(net.length),
                 **(extra or {})}
-    state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
-    with atomic_path(directory / WEIGHTS) as tmp:
-        save_file(state, str(tmp), metadata={"format": FORMAT})
-    write_text(directory / METADATA, json.dumps(metadata, indent=1))
-    model.metadata = {k: v for k, v in metadata.items() if k not in ("format", "version")}
-    return directory
+    model.metadata = kept_metadata(write(directory, net.state_dict(), metadata))
+    return Path(directory)
 
 
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"  # models shipped with the package
@@ -107,15 +87,12 @@ def load(directory: str | os.PathLike, body: str | None = None):
     tested against autograd, in about two thirds of the time); its ``net`` is the network, for training.
     A per-link checkpoint (model.json kind "links") comes back as a LinkField.
     """
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
     directory = resolve(directory)
     metadata = read_metadata(directory)
     body_meta = metadata.get("body", {})
     if body is not None and body_meta.get("name") != body:
         raise CheckpointError(f"checkpoint {directory} models body '{body_meta.get('name')}', not '{body}'")
-    if metadata.get("kind") == "links":
+    if metadata.get("kind") == LINKS:
         from redsdf.model import links
 
         return links.load(Path(directory), metadata)
@@ -135,20 +112,13 @@ def load(directory: str | os.PathLike, body: str | None = None):
         net = net_type(config_type(**arch), dof=dof)
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint architecture is invalid: {directory}: {exc}") from None
-    try:
-        state = load_file(str(Path(directory) / WEIGHTS))
-    except FileNotFoundError:
-        raise CheckpointError(f"checkpoint weights are missing: {Path(directory) / WEIGHTS}") from None
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint weights are truncated or corrupted: {Path(directory) / WEIGHTS}: {exc}") from None
+    state = read_weights(directory)
     try:
         net.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
         raise CheckpointError(f"checkpoint weights do not match its architecture: {directory}: {first}") from None
-    if not all(torch.isfinite(v).all() for v in state.values()):
-        raise CheckpointError(f"checkpoint weights contain NaN or infinite values: {directory}")
-    kept = {k: v for k, v in metadata.items() if k not in ("format", "version")}
+    kept = kept_metadata(metadata)
     if isinstance(net, ReDSDFNet):  # queries take the fused path (no autograd); ``.net`` stays the reference
         from redsdf.model.fast import FastField
 

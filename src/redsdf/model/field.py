@@ -58,7 +58,7 @@ class Field(ABC):
     joint_names: tuple[str, ...] = ()
     joint_limits: np.ndarray | None = None  # (dof, 2) radians or metres; None: not checked
     safety_margin: float = 0.0  # metres subtracted by ``distance(..., conservative=True)``: for a learned field
-    # the measured margin in its metadata (redsdf.evaluate.safety_margin), 0 for the exact distance
+    # the measured margin in its metadata (redsdf.evaluation.evaluate.safety_margin), 0 for the exact distance
 
     @property
     def dof(self) -> int:

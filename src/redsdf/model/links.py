@@ -46,7 +46,6 @@ from redsdf.model.field import Field, LearnedField
 from redsdf.model.redsdf import ReDSDFNet
 from redsdf.model.stacked import StackedNetworks
 
-KIND = "links"  # model.json "kind" of a per-link checkpoint
 LinkQuery = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]  # x (M, 3) group frame -> d (M,), grad (M, 3)
 _FAR = 1.0 - 1e-6  # s above this: the blend alone answers, no group is asked
 
@@ -357,7 +356,7 @@ class LinkField(Field):
         """The body's groups with the given fields (by group frame name), or with their exact distances when
         ``queries`` is None: the ground truth composed the same way, which tests the composition."""
         from redsdf.geometry.bodies import piece_boxes
-        from redsdf.surface import surface_anchors
+        from redsdf.data.surface import surface_anchors
 
         groups = []
         for group in body.rigid_groups():
@@ -370,36 +369,28 @@ class LinkField(Field):
     def save(self, directory: str | os.PathLike, extra: dict | None = None) -> Path:
         """``directory``/model.safetensors (every group's weights, keys ``groups.K.``) and model.json (kinematics,
         groups, composition, body); written under temporary names and renamed, metadata last."""
-        from safetensors.torch import save_file
-
-        from redsdf.atomic import atomic_path, write_text
-        from redsdf.model.checkpoint import FORMAT, FORMAT_VERSION, METADATA, WEIGHTS
+        from redsdf.model import files
 
         if any(g.net is None for g in self.groups):
             raise ValueError("only groups with learned networks can be saved")
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
         groups = [{"frame": g.name, "label": g.label or g.name, "centre": np.asarray(g.centre).tolist(), "radius": g.radius,
                    "reach": None if np.isinf(g.reach) else g.reach, "architecture": g.net.config.to_dict()}
                   for g in self.groups]
         carried = {k: v for k, v in self.metadata.items() if k not in ("architecture", "kinematics", "kind")}
-        metadata = {**carried, "format": FORMAT, "version": FORMAT_VERSION, "kind": KIND,
-                    "architecture": {"name": KIND, "composition": asdict(self.config), "groups": groups},
+        metadata = {**carried, "kind": files.LINKS,
+                    "architecture": {"name": files.LINKS, "composition": asdict(self.config), "groups": groups},
                     "kinematics": self.chain.to_dict(),
                     "base": self._base.tolist(),
                     "centre": self.centre.tolist(), "radius": self.radius,
                     "input": {"x": "metres, body base frame, shape (N, 3)", "joint_names": list(self.joint_names)},
                     **(extra or {})}
-        state = {f"groups.{k}.{name}": value.detach().cpu().contiguous()
-                 for k, g in enumerate(self.groups) for name, value in g.net.state_dict().items()}
-        state.update({f"anchors.{k}": g.anchors.contiguous() for k, g in enumerate(self.groups) if g.anchors is not None})
-        state.update({f"surface.{k}": g.surface.contiguous() for k, g in enumerate(self.groups) if g.surface is not None})
-        state.update({f"boxes.{k}": g.boxes.contiguous() for k, g in enumerate(self.groups) if g.boxes is not None})
-        with atomic_path(directory / WEIGHTS) as tmp:
-            save_file(state, str(tmp), metadata={"format": FORMAT})
-        write_text(directory / METADATA, json.dumps(metadata, indent=1))
-        self.metadata = {k: v for k, v in metadata.items() if k not in ("format", "version")}
-        return directory
+        state = {f"groups.{k}.{name}": value for k, g in enumerate(self.groups)
+                 for name, value in g.net.state_dict().items()}
+        state.update({f"anchors.{k}": g.anchors for k, g in enumerate(self.groups) if g.anchors is not None})
+        state.update({f"surface.{k}": g.surface for k, g in enumerate(self.groups) if g.surface is not None})
+        state.update({f"boxes.{k}": g.boxes for k, g in enumerate(self.groups) if g.boxes is not None})
+        self.metadata = files.kept_metadata(files.write(directory, state, metadata))
+        return Path(directory)
 
 
 
@@ -430,11 +421,9 @@ def from_networks(chain: Chain, nets: list, names: list[str], base, centre, radi
 
 def load(directory: Path, metadata: dict) -> LinkField:
     """The LinkField of a per-link checkpoint whose model.json is ``metadata``; CheckpointError if incomplete."""
-    from safetensors.torch import load_file
-
     from redsdf.errors import CheckpointError
-    from redsdf.model.checkpoint import WEIGHTS
-    from redsdf.model.redsdf import ReDSDFConfig, ReDSDFNet
+    from redsdf.model import files
+    from redsdf.model.redsdf import ReDSDFConfig
 
     try:
         architecture = metadata["architecture"]
@@ -447,12 +436,7 @@ def load(directory: Path, metadata: dict) -> LinkField:
         base, centre, radius = metadata["base"], metadata["centre"], float(metadata["radius"])
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"per-link checkpoint metadata is incomplete or invalid: {directory}: {exc}") from None
-    try:
-        state = load_file(str(directory / WEIGHTS))
-    except FileNotFoundError:
-        raise CheckpointError(f"checkpoint weights are missing: {directory / WEIGHTS}") from None
-    except Exception as exc:  # safetensors raises its own error type for truncated files
-        raise CheckpointError(f"checkpoint weights are truncated or corrupted: {directory / WEIGHTS}: {exc}") from None
+    state = files.read_weights(directory)
     nets = []
     for k, config in enumerate(configs):
         net = ReDSDFNet(config, dof=0)
@@ -462,9 +446,7 @@ def load(directory: Path, metadata: dict) -> LinkField:
         except RuntimeError as exc:
             raise CheckpointError(f"checkpoint weights do not match group {k} ({names[k]}): {directory}") from None
         nets.append(net)
-    if not all(torch.isfinite(v).all() for v in state.values()):
-        raise CheckpointError(f"checkpoint weights contain NaN or infinite values: {directory}")
-    kept = {k: v for k, v in metadata.items() if k not in ("format", "version")}
+    kept = files.kept_metadata(metadata)
     anchors = [state.get(f"anchors.{k}") for k in range(len(nets))]
     far = {} if any(a is None or r is None for a, r in zip(anchors, reaches)) else {"anchors": anchors,
                                                                                      "reaches": reaches}

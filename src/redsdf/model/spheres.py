@@ -71,7 +71,7 @@ def fit_spheres(body, links: tuple[str, ...], count: int, seed: int = 0, points:
     """
     from scipy.cluster.vq import kmeans2
 
-    from redsdf.surface import sample_dense
+    from redsdf.data.surface import sample_dense
 
     names = [n for n in body.link_names if n in links]
     poses = body.link_poses(body.default_q)[0]

@@ -162,7 +162,7 @@ def synthetic_cloud(body, q: np.ndarray, root: np.ndarray, distance: float = 1.6
     import trimesh
 
     from redsdf.geometry.bodies import Body
-    from redsdf.surface import depth_camera_points
+    from redsdf.data.surface import depth_camera_points
 
     root = np.asarray(root, dtype=np.float64)
     parts = [m.copy().apply_transform(root) for m in body.posed(q).parts]

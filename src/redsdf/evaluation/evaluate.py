@@ -7,8 +7,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from redsdf.errors import RedsdfError
-from redsdf.geometry.bodies import Body
+from redsdf.errors import CheckpointError, RedsdfError
+from redsdf.geometry.bodies import Body, load_body
 from redsdf.geometry.exact import ExactDistance
 from redsdf.model.field import Field
 
@@ -41,7 +41,7 @@ class EvalConfig:
 
 def query_points(body: Body, config: EvalConfig) -> np.ndarray:
     """(N, 3) metres: points near the surface, at mid range, uniformly in the far ball, and beyond it."""
-    from redsdf.surface import sample_dense
+    from redsdf.data.surface import sample_dense
 
     rng = np.random.default_rng(config.seed)
 
@@ -138,7 +138,7 @@ def blend_report(field: Field, body: Body, q=None, count: int = 2000, seed: int 
     5 and 20 bounding radii from x_c. None for a field without the blend (a baseline, the exact distance)."""
     import torch
 
-    from redsdf.surface import sample_dense
+    from redsdf.data.surface import sample_dense
 
     net = getattr(field, "net", None)
     if net is None or not hasattr(net, "blend_weight") or not net.config.blend:
@@ -161,8 +161,8 @@ def chamfer_mm(field: Field, body: Body, q=None, resolution: int = 128, count: i
     """Symmetric Chamfer distance (mean of both directions, mm) between the field's 0-level set and the body."""
     import trimesh
 
-    from redsdf.pictures import level_set_mesh
-    from redsdf.surface import sample_dense
+    from redsdf.evaluation.pictures import level_set_mesh
+    from redsdf.data.surface import sample_dense
 
     learned = level_set_mesh(field, body.centre, body.radius, q=q, level=0.0, resolution=resolution)
     learned_points, _ = trimesh.sample.sample_surface(learned, count, seed=seed)
@@ -202,7 +202,7 @@ def evaluate_configurations(field: Field, body, configs: np.ndarray, config: Eva
     """
     from tqdm.auto import tqdm
 
-    from redsdf.surface import sample_posed
+    from redsdf.data.surface import sample_posed
 
     config = config or EvalConfig()
     configs = body.check_q(configs)
@@ -322,3 +322,27 @@ def write_report(report: dict, json_path, markdown_path=None) -> None:
     write_text(json_path, json.dumps(report, indent=1))
     if markdown_path is not None:
         write_text(markdown_path, format_report(report))
+
+
+def body_for(model, mesh: str | None = None):
+    """The body a checkpoint was trained on: an articulated one rebuilt from its recorded spec, a static one from
+    ``mesh`` or the mesh it records; CheckpointError when neither is known."""
+    recorded = model.metadata.get("body", {})
+    if mesh is None and recorded.get("kind") in ("urdf", "smpl"):
+        from redsdf.geometry.articulated import body_from_spec
+
+        return body_from_spec({**recorded["spec"], "kind": recorded["kind"]})
+    source = mesh or recorded.get("source")
+    if not source:
+        raise CheckpointError("the checkpoint does not record its mesh; pass --mesh MESH")
+    return load_body(source)
+
+
+def check_body(model: Field, body: Body, force: bool = False) -> None:
+    """Refuse to evaluate a checkpoint against a body it was not trained on (unless forced)."""
+    trained = model.metadata.get("body", {})
+    if not force and trained.get("fingerprint") not in (None, body.fingerprint):
+        raise CheckpointError(f"checkpoint models body '{trained.get('name')}' (geometry {trained.get('fingerprint')}), "
+                              f"not '{body.name}' (geometry {body.fingerprint}); pass --force to evaluate anyway")
+    if model.dof != body.dof:
+        raise CheckpointError(f"checkpoint takes {model.dof} joint values, body '{body.name}' has {body.dof}")

@@ -11,14 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.atomic import write_text
-from redsdf.dataset import SurfaceDataConfig
+from redsdf.data.dataset import SurfaceDataConfig
 from redsdf.geometry.bodies import piece_boxes
-from redsdf.evaluate import EvalConfig, evaluate_configurations
-from redsdf.fit import dataset_for, held_out_configurations, record_evaluation, timed
+from redsdf.evaluation.evaluate import EvalConfig, evaluate_configurations
+from redsdf.fitting.fit import dataset_for, held_out_configurations, record_evaluation, timed
 from redsdf.model.links import CompositionConfig, from_networks
 from redsdf.model.redsdf import ReDSDFConfig
-from redsdf.surface import surface_anchors
-from redsdf.train import TrainConfig, train
+from redsdf.data.surface import surface_anchors
+from redsdf.training.train import TrainConfig, train
 
 
 @dataclass
@@ -79,7 +79,7 @@ def link_networks(body, max_area: float | None) -> list[LinkNetwork]:
 
 def link_budget(name: str) -> LinkFitConfig:
     """The named budgets of ``articulated_budget`` for the per-link kind, with the same evaluation sizes."""
-    from redsdf.fit import articulated_budget
+    from redsdf.fitting.fit import articulated_budget
 
     reference = articulated_budget(name)
     presets = {
@@ -223,7 +223,7 @@ def compose_and_evaluate(body, out: str | os.PathLike, config: LinkFitConfig, ne
                          minutes: list[float | None] | None = None) -> dict:
     """Compose the networks into a LinkField, save it in ``out``, evaluate it on the held-out configurations
     (eval.json, eval.md, the safety margin in model.json) and draw its pictures."""
-    from redsdf.pictures import write_pictures
+    from redsdf.evaluation.pictures import write_pictures
 
     out = Path(out)
     networks = link_networks(body, config.max_area)

@@ -232,9 +232,9 @@ def compare_models(models, points: int = 132, repeats: int = 200, threads: int =
     (metres) from the posed body's surface in random directions, like points of interest on an arm beside it;
     q is the body's reference configuration. Returns a JSON-able dict that ``format_comparison`` prints.
     """
-    from redsdf.fit import body_for
+    from redsdf.evaluation.evaluate import body_for
     from redsdf.model.field import ExactField
-    from redsdf.surface import sample_dense
+    from redsdf.data.surface import sample_dense
 
     if not models:
         raise ValueError("give at least one model to time")

@@ -264,7 +264,7 @@ def build_static(body, out: str | os.PathLike, config: SurfaceDataConfig | None 
 
     ``source`` (a demo name or mesh path) is recorded so that later commands can reload the body.
     """
-    from redsdf.surface import sample_dense, sample_sensor
+    from redsdf.data.surface import sample_dense, sample_sensor
 
     config = config or SurfaceDataConfig()
     if config.augmentation == "deepsdf":  # DeepSDF samples the mesh itself, with exact labels
@@ -289,7 +289,7 @@ def build_static(body, out: str | os.PathLike, config: SurfaceDataConfig | None 
 
 def _redsdf_rows(body, points: np.ndarray, normals: np.ndarray, config: SurfaceDataConfig):
     """ReDSDF's augmentation (III-A), the far-field rows, and what to record about them."""
-    from redsdf.augment import along_normals, concatenate, downsample, exact_labels, far_field, levels_for
+    from redsdf.data.augment import along_normals, concatenate, downsample, exact_labels, far_field, levels_for
 
     levels = levels_for(body.radius) if config.levels is None else np.asarray(config.levels, dtype=np.float64)
     exact = config.labels == "exact"
@@ -301,7 +301,7 @@ def _redsdf_rows(body, points: np.ndarray, normals: np.ndarray, config: SurfaceD
     if exact:
         rows = exact_labels(body, rows)
     if config.near_fraction > 0:
-        from redsdf.augment import deepsdf_samples
+        from redsdf.data.augment import deepsdf_samples
 
         near = deepsdf_samples(body, int(config.near_fraction * len(rows)), seed=config.seed + 1,
                                variances=tuple(s * s for s in config.near_sigmas), uniform_fraction=0.0)
@@ -312,7 +312,7 @@ def _redsdf_rows(body, points: np.ndarray, normals: np.ndarray, config: SurfaceD
 
 def _ecomann_rows(body, points: np.ndarray, normals: np.ndarray, config: SurfaceDataConfig):
     """ECoMaNN's own augmentation: PCA normals, fixed steps of the point spacing (ECoMaNN sec. 3)."""
-    from redsdf.augment import ecomann_samples, pca_normals, pca_step
+    from redsdf.data.augment import ecomann_samples, pca_normals, pca_step
 
     step = pca_step(points)
     rows = ecomann_samples(points, pca_normals(points, reference=normals), step, seed=config.seed)
@@ -320,7 +320,7 @@ def _ecomann_rows(body, points: np.ndarray, normals: np.ndarray, config: Surface
 
 
 def _deepsdf_rows(body, config: SurfaceDataConfig):
-    from redsdf.augment import deepsdf_samples
+    from redsdf.data.augment import deepsdf_samples
 
     return deepsdf_samples(body, config.deepsdf_points, seed=config.seed)
 

@@ -169,7 +169,7 @@ def deepsdf_samples(body, count: int, seed: int = 0, variances: tuple[float, ...
         exact gradient (unit), weight 1, and source = row index (every row its own group).
     """
     from redsdf.geometry.exact import ExactDistance
-    from redsdf.surface import sample_dense
+    from redsdf.data.surface import sample_dense
 
     if count < 1:
         raise ValueError(f"count must be positive, got {count}")

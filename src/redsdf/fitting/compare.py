@@ -9,12 +9,12 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from redsdf.atomic import write_text
-from redsdf.dataset import SurfaceDataConfig
+from redsdf.data.dataset import SurfaceDataConfig
 from redsdf.errors import RedsdfError
-from redsdf.evaluate import EvalConfig, evaluate
-from redsdf.fit import dataset_for, record_evaluation, timed
+from redsdf.evaluation.evaluate import EvalConfig, evaluate
+from redsdf.fitting.fit import dataset_for, record_evaluation, timed
 from redsdf.geometry.bodies import Body, load_body
-from redsdf.train import TrainConfig, train
+from redsdf.training.train import TrainConfig, train
 
 # The recipe of the paper and of this project's first models (issue 9 changed every item): blend in metres,
 # f the network's output alone, eq. 4's normal terms, data labelled by level with medial-axis rejection.
@@ -126,7 +126,7 @@ def compare(source: str | os.PathLike | Body, out: str | os.PathLike, config: Co
 
 def method_pictures(model, body: Body, out_dir: Path, config: CompareConfig) -> None:
     """The grid's four pictures of one method; a method without a 0-level set gets no mesh picture."""
-    from redsdf.pictures import level_set_mesh, render_mesh, save_mesh_ply, slice_image, zoom_point
+    from redsdf.evaluation.pictures import level_set_mesh, render_mesh, save_mesh_ply, slice_image, zoom_point
 
     out_dir.mkdir(parents=True, exist_ok=True)
     centre, radius = body.centre, body.radius
@@ -159,7 +159,7 @@ TABLE_COLUMNS = (
 
 
 def format_table(reports: dict) -> str:
-    """Markdown: one row per method, the evaluation bands of ``redsdf.evaluate`` as columns; with several
+    """Markdown: one row per method, the evaluation bands of ``redsdf.evaluation.evaluate`` as columns; with several
     seeds each cell is the mean +- the standard deviation over them."""
     import numpy as np
 

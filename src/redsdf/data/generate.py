@@ -10,11 +10,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from redsdf.dataset import Dataset, DatasetWriter, make_rows
+from redsdf.data.dataset import Dataset, DatasetWriter, make_rows
 from redsdf.errors import DatasetError
 from redsdf.geometry.articulated import ArticulatedBody, body_from_spec, sample_configurations
 from redsdf.parallel import map_unordered
-from redsdf.surface import sample_posed
+from redsdf.data.surface import sample_posed
 
 # The authors' levels (metres; field notes): TIAGo's are the static ones without +1 mm, the human's are denser
 # near the surface. Both plus the surface itself, as for static bodies (augment.PAPER_STATIC_LEVELS).
@@ -99,13 +99,13 @@ def make_shard(spec: dict, config: dict, index: int) -> tuple[int, np.ndarray, n
 def configuration_rows(body: ArticulatedBody, q: np.ndarray, config: ArticulatedDataConfig, seed,
                        config_index: int) -> np.ndarray:
     """Surface points of the body in configuration q, augmented along their normals, with far rows (ROW)."""
-    from redsdf.augment import Augmented, along_normals, concatenate, downsample, far_field
+    from redsdf.data.augment import Augmented, along_normals, concatenate, downsample, far_field
 
     rng = np.random.default_rng(seed)
     if config.route == "dense":
         points, normals = sample_posed(body, q, config.surface_points, seed=int(rng.integers(2**31)))
     else:
-        from redsdf.surface import sample_sensor
+        from redsdf.data.surface import sample_sensor
 
         points, normals = sample_sensor(body.posed(q), views=config.views, resolution=config.resolution,
                                         seed=int(rng.integers(2**31)))

@@ -11,15 +11,15 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.atomic import write_text
-from redsdf.dataset import Dataset, SurfaceDataConfig, build_static
-from redsdf.errors import CheckpointError, DatasetError
-from redsdf.evaluate import EvalConfig, evaluate, evaluate_configurations, write_report
-from redsdf.generate import ArticulatedDataConfig
+from redsdf.data.dataset import Dataset, SurfaceDataConfig, build_static
+from redsdf.errors import DatasetError
+from redsdf.evaluation.evaluate import EvalConfig, evaluate, evaluate_configurations, write_report
+from redsdf.data.generate import ArticulatedDataConfig
 from redsdf.geometry.bodies import Body, load_body
 from redsdf.model import checkpoint
 from redsdf.model.field import LearnedField
 from redsdf.model.redsdf import ReDSDFConfig
-from redsdf.train import TrainConfig, train
+from redsdf.training.train import TrainConfig, train
 
 
 @dataclass
@@ -69,7 +69,7 @@ def plan_epochs(dataset: Dataset, config: TrainConfig, minutes: float) -> int:
     """
     import torch
 
-    from redsdf.train import METHODS, batch_tensors, bind_loss, new_model
+    from redsdf.training.train import METHODS, batch_tensors, bind_loss, new_model
 
     if config.threads:
         torch.set_num_threads(config.threads)  # time the steps with the threads the training will use
@@ -132,7 +132,7 @@ def fit(source: str | os.PathLike | Body, out: str | os.PathLike, config: FitCon
     model = train(dataset, out, config.train)
     report = evaluate(model, body, config=config.eval)
     record_evaluation(model, out, report)
-    from redsdf.pictures import write_pictures
+    from redsdf.evaluation.pictures import write_pictures
 
     write_pictures(model, body, out / "pictures", resolution=config.picture_resolution,
                    mesh_resolution=config.mesh_resolution)
@@ -154,7 +154,7 @@ def record_evaluation(model: LearnedField, out: Path, report: dict) -> None:
         over = f" over {report['configurations']['count']} held-out configurations" if "configurations" in report \
             else ""
         extra["safety_margin"] = {**report["safety_margin"], "measured_on": f"{report['all']['points']} fresh query "
-                                  f"points{over} (redsdf.evaluate.safety_margin, seed {report['config']['seed']})"}
+                                  f"points{over} (redsdf.evaluation.evaluate.safety_margin, seed {report['config']['seed']})"}
     checkpoint.save(model, out, extra=extra)
 
 
@@ -167,30 +167,6 @@ def dataset_for(body: Body, path: Path, config: SurfaceDataConfig, source) -> Da
     except DatasetError:
         pass
     return build_static(body, path, config, source=None if isinstance(source, Body) else str(source))
-
-
-def body_for(model, mesh: str | None = None):
-    """The body a checkpoint was trained on: an articulated one rebuilt from its recorded spec, a static one from
-    ``mesh`` or the mesh it records; CheckpointError when neither is known."""
-    recorded = model.metadata.get("body", {})
-    if mesh is None and recorded.get("kind") in ("urdf", "smpl"):
-        from redsdf.geometry.articulated import body_from_spec
-
-        return body_from_spec({**recorded["spec"], "kind": recorded["kind"]})
-    source = mesh or recorded.get("source")
-    if not source:
-        raise CheckpointError("the checkpoint does not record its mesh; pass --mesh MESH")
-    return load_body(source)
-
-
-def check_body(model: LearnedField, body: Body, force: bool = False) -> None:
-    """Refuse to evaluate a checkpoint against a body it was not trained on (unless forced)."""
-    trained = model.metadata.get("body", {})
-    if not force and trained.get("fingerprint") not in (None, body.fingerprint):
-        raise CheckpointError(f"checkpoint models body '{trained.get('name')}' (geometry {trained.get('fingerprint')}), "
-                              f"not '{body.name}' (geometry {body.fingerprint}); pass --force to evaluate anyway")
-    if model.dof != body.dof:
-        raise CheckpointError(f"checkpoint takes {model.dof} joint values, body '{body.name}' has {body.dof}")
 
 
 @dataclass
@@ -249,8 +225,8 @@ def fit_articulated(body, out: str | os.PathLike, config: ArticulatedFitConfig |
     Writes into ``out``: data/, model.safetensors + model.json, eval.json + eval.md (held-out configurations),
     pictures/ (at the reference configuration) and fit_config.json. Rerunning resumes every stage.
     """
-    from redsdf.generate import build_articulated
-    from redsdf.pictures import write_pictures
+    from redsdf.data.generate import build_articulated
+    from redsdf.evaluation.pictures import write_pictures
 
     config = config or articulated_budget("default")
     out = Path(out)

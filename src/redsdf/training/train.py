@@ -16,9 +16,9 @@ import numpy as np
 import torch
 
 from redsdf.atomic import atomic_path, write_text
-from redsdf.dataset import Dataset
+from redsdf.data.dataset import Dataset
 from redsdf.errors import RedsdfError
-from redsdf.loss import (DeepSDFLossConfig, ECoMaNNLossConfig, LossConfig, deepsdf_loss, ecomann_loss,
+from redsdf.training.loss import (DeepSDFLossConfig, ECoMaNNLossConfig, LossConfig, deepsdf_loss, ecomann_loss,
                          redsdf_loss)
 from redsdf.model import checkpoint
 from redsdf.model.baselines import DeepSDFConfig, ECoMaNNConfig

@@ -1,0 +1,1 @@
+"""Surface data: points and normals on a body, augmented along the normals, written as resumable datasets."""

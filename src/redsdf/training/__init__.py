@@ -1,0 +1,1 @@
+"""Training: the loss of eq. 4 as pure functions, and the one training loop over a dataset."""
