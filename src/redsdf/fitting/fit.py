@@ -29,32 +29,33 @@ class FitConfig:
     data: SurfaceDataConfig = field(default_factory=SurfaceDataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
-    train_minutes: float | None = None  # wall-clock training budget; the epochs are planned to fit it
+    train_minutes: float | None = None  # wall-clock training budget instead of the epochs: planned to fit it on
+    # this machine (so the model depends on its speed and load)
     picture_resolution: int = 300
     mesh_resolution: int = 128
 
 
 def budget(name: str) -> FitConfig:
-    """Named budgets of training time: ``tiny`` (seconds, for tests), ``minute`` for a rough model (with a
-    128-wide network), ``default`` (30 minutes), ``hour`` for a good one (both the paper's 512-wide network).
-    Data, evaluation and pictures come on top."""
+    """Named budgets, in training steps so that every machine trains the same model: ``tiny`` (6 steps, for
+    tests), ``minute`` (3,700 steps of a 128-wide network, 48 s on one core here), ``default`` (12,000 steps of
+    the 256-wide network; the shipped table took 19 minutes here) and ``hour`` (24,000 steps, twice that).
+    Data, evaluation and pictures come on top. ``train_minutes`` plans the epochs by this machine's speed instead.
+    """
     presets = {
         "tiny": FitConfig(SurfaceDataConfig(surface_points=2_000),
                           TrainConfig(epochs=2, steps_per_epoch=3, batch_size=256, val_rows=2_000),
                           EvalConfig(near_points=2_000, mid_points=1_000, far_points=1_000, chamfer_resolution=32,
                                      chamfer_points=2_000), picture_resolution=40, mesh_resolution=32),
         # A minute is about 100 steps of the paper's 512-wide network here, far too few; a 128-wide one takes
-        # ten times as many and is the better rough model (README, "Query speed").
+        # ten times as many and is the better rough model (docs/fields.md, query speed).
         "minute": FitConfig(SurfaceDataConfig(surface_points=20_000),
-                            TrainConfig(steps_per_epoch=50, batch_size=2048, val_rows=10_000,
+                            TrainConfig(epochs=74, steps_per_epoch=50, batch_size=2048, val_rows=10_000,
                                         model=ReDSDFConfig(hidden=128)),
                             EvalConfig(near_points=30_000, mid_points=15_000, far_points=15_000,
                                        chamfer_resolution=64, chamfer_points=10_000),
-                            train_minutes=0.75, picture_resolution=150, mesh_resolution=64),
-        "default": FitConfig(SurfaceDataConfig(surface_points=100_000), TrainConfig(steps_per_epoch=200),
-                             train_minutes=30),
-        "hour": FitConfig(SurfaceDataConfig(surface_points=200_000), TrainConfig(steps_per_epoch=400),
-                          train_minutes=55),
+                            picture_resolution=150, mesh_resolution=64),
+        "default": FitConfig(SurfaceDataConfig(surface_points=100_000), TrainConfig(epochs=60, steps_per_epoch=200)),
+        "hour": FitConfig(SurfaceDataConfig(surface_points=200_000), TrainConfig(epochs=60, steps_per_epoch=400)),
     }
     if name not in presets:
         raise ValueError(f"unknown budget '{name}'; known: {', '.join(presets)}")
@@ -184,7 +185,9 @@ class ArticulatedFitConfig:
 
 
 def articulated_budget(name: str) -> ArticulatedFitConfig:
-    """The budgets of ``budget`` for articulated bodies: configurations, points per configuration and time."""
+    """The budgets of ``budget`` for articulated bodies, in steps: configurations, points per configuration and
+    training steps (``minute`` 4,500 steps of a 128-wide network, ``default`` 17,000 of a 256-wide one, which
+    took TIAGo++'s shipped network 28 minutes here, ``hour`` twice that)."""
     small_eval = EvalConfig(near_points=2_000, mid_points=1_000, far_points=1_000, chamfer_resolution=0)
     presets = {
         "tiny": ArticulatedFitConfig(ArticulatedDataConfig(configs=4, surface_points=1_000, configs_per_shard=2),
@@ -193,17 +196,16 @@ def articulated_budget(name: str) -> ArticulatedFitConfig:
                                      small_eval, eval_configs=2, picture_resolution=40, mesh_resolution=32),
         # Few configurations are memorised, not learned (README, "Articulated bodies"): many with few points each.
         "minute": ArticulatedFitConfig(ArticulatedDataConfig(configs=240, surface_points=500),
-                                       TrainConfig(steps_per_epoch=50, batch_size=2048, val_rows=10_000,
+                                       TrainConfig(epochs=90, steps_per_epoch=50, batch_size=2048, val_rows=10_000,
                                                    model=ReDSDFConfig(hidden=128)),
                                        replace(small_eval, near_points=10_000, mid_points=5_000, far_points=5_000),
-                                       eval_configs=20, train_minutes=1.0, picture_resolution=120,
-                                       mesh_resolution=64),
+                                       eval_configs=20, picture_resolution=120, mesh_resolution=64),
         "default": ArticulatedFitConfig(ArticulatedDataConfig(configs=2000, surface_points=2_500),
-                                        TrainConfig(steps_per_epoch=200, model=ReDSDFConfig(hidden=256)),
-                                        replace(EvalConfig(), chamfer_resolution=0), train_minutes=30),
+                                        TrainConfig(epochs=85, steps_per_epoch=200, model=ReDSDFConfig(hidden=256)),
+                                        replace(EvalConfig(), chamfer_resolution=0)),
         "hour": ArticulatedFitConfig(ArticulatedDataConfig(configs=4000, surface_points=3_000),
-                                     TrainConfig(steps_per_epoch=400), replace(EvalConfig(), chamfer_resolution=0),
-                                     train_minutes=55),
+                                     TrainConfig(epochs=85, steps_per_epoch=400),
+                                     replace(EvalConfig(), chamfer_resolution=0)),
     }
     if name not in presets:
         raise ValueError(f"unknown budget '{name}'; known: {', '.join(presets)}")

@@ -35,15 +35,17 @@ class LinkFitConfig:
     composition: CompositionConfig = field(default_factory=CompositionConfig)
     eval: EvalConfig = field(default_factory=lambda: replace(EvalConfig(), chamfer_resolution=0))
     eval_configs: int = 200  # the same held-out configurations as ``fit_articulated`` (held_out_configurations)
-    train_minutes: float | None = None  # for all networks together: first shared by the square root of each one's
-    # area, then ``refine_share`` of it by need
+    train_steps: int | None = None  # training steps for all networks together: first shared by the square root
+    # of each one's area, then ``refine_share`` of them by need (None: each network's own ``train.epochs``)
+    train_minutes: float | None = None  # wall-clock instead of steps, shared the same way and planned to fit on
+    # this machine (so the model depends on its speed and load)
     max_area: float | None = 0.4  # m^2: a rigid group with more surface is served by several networks, each a
     # cluster of its whole closed pieces by place (``split_by_place``). TIAGo++'s base (3.6 m^2, 51 pieces) in one
     # 128-wide network stayed at 4.2 mm with its training loss equal to its validation loss: too little network
     # for the surface. None: one network per group
     points_per_m2: float = 100_000  # surface points per square metre of a network's surface (about 3 mm apart),
     # so that thin plates on a large group are sampled as densely as a small link
-    refine_share: float = 0.3  # of ``train_minutes``, given after the first round to the networks by need: each
+    refine_share: float = 0.3  # of the steps (or minutes), given after the first round to the networks by need: each
     # one's validation error near the surface times its area, the share of the body's near error it carries
     workers: int = 1  # networks trained at a time, one process and one torch thread each
     picture_resolution: int = 200
@@ -78,7 +80,9 @@ def link_networks(body, max_area: float | None) -> list[LinkNetwork]:
 
 
 def link_budget(name: str) -> LinkFitConfig:
-    """The named budgets of ``articulated_budget`` for the per-link kind, with the same evaluation sizes."""
+    """The named budgets of ``articulated_budget`` for the per-link kind, with the same evaluation sizes, in
+    training steps for all networks together (``minute`` 6,000 steps of 64-wide networks; ``default`` 90,000 of
+    128-wide ones, about 30 network-minutes here, as a 104,000-step run took 34.7; ``hour`` 165,000)."""
     from redsdf.fitting.fit import articulated_budget
 
     reference = articulated_budget(name)
@@ -90,32 +94,32 @@ def link_budget(name: str) -> LinkFitConfig:
         "minute": LinkFitConfig(SurfaceDataConfig(surface_points=5_000),
                                 TrainConfig(steps_per_epoch=50, batch_size=1024, val_rows=5_000,
                                             model=ReDSDFConfig(hidden=64)), picture_resolution=120,
-                                mesh_resolution=64, points_per_m2=20_000),
-        "default": LinkFitConfig(),
-        "hour": LinkFitConfig(SurfaceDataConfig(surface_points=60_000), points_per_m2=200_000),
+                                mesh_resolution=64, points_per_m2=20_000, train_steps=6_000),
+        "default": LinkFitConfig(train_steps=90_000),
+        "hour": LinkFitConfig(SurfaceDataConfig(surface_points=60_000), points_per_m2=200_000, train_steps=165_000),
     }
     if name not in presets:
         raise ValueError(f"unknown budget '{name}'; known: {', '.join(presets)}")
-    return replace(presets[name], eval=reference.eval, eval_configs=reference.eval_configs,
-                   train_minutes=reference.train_minutes)
+    return replace(presets[name], eval=reference.eval, eval_configs=reference.eval_configs)
 
 
-def minutes_per_group(areas: list[float], minutes: float) -> list[float]:
-    """``minutes`` shared by the square root of each network's surface area (m^2): a large base needs more steps
-    than a small wrist link, but not in proportion to its area."""
+def share_by_area(areas: list[float], total: float) -> list[float]:
+    """``total`` steps (or minutes) shared by the square root of each network's surface area (m^2): a large base
+    needs more steps than a small wrist link, but not in proportion to its area."""
     weights = np.sqrt(np.asarray(areas, dtype=np.float64))
-    return (minutes * weights / weights.sum()).tolist()
+    return (total * weights / weights.sum()).tolist()
 
 
-def minutes_by_need(scores: list[float], areas: list[float], minutes: float, least: float = 0.25) -> list[float]:
-    """``minutes`` shared by need: each network's validation error near the surface (metres) times its area (m^2);
-    shares under ``least`` minutes are dropped (a fine-tuning run that short only re-plans) and the rest re-shared."""
+def share_by_need(scores: list[float], areas: list[float], total: float, least: float) -> list[float]:
+    """``total`` steps (or minutes) shared by need: each network's validation error near the surface (metres)
+    times its area (m^2); shares under ``least`` are dropped (a fine-tuning run that short changes little) and the
+    rest re-shared."""
     need = np.asarray(scores, dtype=np.float64) * np.asarray(areas, dtype=np.float64)
     need = np.where(np.isfinite(need), need, 0.0)
     shares = np.zeros(len(need))
     keep = need > 0
     while keep.any():
-        shares = np.where(keep, minutes * need / need[keep].sum(), 0.0)
+        shares = np.where(keep, total * need / need[keep].sum(), 0.0)
         if (shares[keep] >= least).all():
             break
         keep &= shares >= least
@@ -123,16 +127,21 @@ def minutes_by_need(scores: list[float], areas: list[float], minutes: float, lea
 
 
 def _fit_network(network: LinkNetwork, folder: str, data_folder: str, data: SurfaceDataConfig,
-                 train_config: TrainConfig, minutes: float | None) -> tuple[str, float]:
-    """Data (in ``data_folder``) and training (in ``folder``, resumed) of one network; (folder, its best validation
-    score)."""
+                 train_config: TrainConfig, share: float | None, unit: str) -> tuple[str, float]:
+    """Data (in ``data_folder``) and training (in ``folder``, resumed) of one network for its ``share`` of the
+    budget, in ``unit`` ("steps" or "minutes"; None: its config's epochs); (folder, its best validation score)."""
     import torch
 
     if train_config.threads:
         torch.set_num_threads(train_config.threads)
     folder = Path(folder)
     dataset = dataset_for(network.body, Path(data_folder), data, network.body)
-    config = train_config if minutes is None else timed(train_config, dataset, minutes, folder)
+    if share is None:
+        config = train_config
+    elif unit == "minutes":
+        config = timed(train_config, dataset, share, folder)
+    else:
+        config = replace(train_config, epochs=max(1, round(share / _steps_per_epoch(train_config, dataset))))
     train(dataset, folder, replace(config, progress=False))
     return str(folder), best_score(folder)
 
@@ -163,12 +172,13 @@ def fit_links(body, out: str | os.PathLike, config: LinkFitConfig | None = None)
     write_text(out / "fit_config.json", json.dumps(asdict(config), indent=1))
     networks = link_networks(body, config.max_area)
     areas = [n.area for n in networks]
+    total, unit = _budget(config)
     first = [None] * len(networks)
-    if config.train_minutes is not None:
-        first = minutes_per_group(areas, config.train_minutes * (1 - config.refine_share))
+    if total is not None:
+        first = share_by_area(areas, total * (1 - config.refine_share))
     train_config = replace(config.train, threads=1) if config.workers > 1 else config.train
     folders = [out / "groups" / n.label for n in networks]
-    jobs = [(n, str(f), str(f / "data"), _data_for(n, config), train_config, m)
+    jobs = [(n, str(f), str(f / "data"), _data_for(n, config), train_config, m, unit)
             for n, f, m in zip(networks, folders, first)]
     bar = tqdm(total=len(jobs), desc="networks", unit="network", disable=not config.train.progress)
     scores = {}
@@ -177,17 +187,30 @@ def fit_links(body, out: str | os.PathLike, config: LinkFitConfig | None = None)
         bar.update()
     bar.close()
     extra = [None] * len(networks)
-    if config.train_minutes is not None and config.refine_share > 0:
-        extra = minutes_by_need([scores[str(f)] for f in folders], areas, config.train_minutes * config.refine_share)
+    if total is not None and config.refine_share > 0:
+        least = 0.25 if unit == "minutes" else 10 * (config.train.steps_per_epoch or 100)  # shorter changes little
+        extra = share_by_need([scores[str(f)] for f in folders], areas, total * config.refine_share, least)
         refine = replace(train_config, init=None, lr=config.train.lr * 0.3)
-        jobs = [(n, str(f / "refine"), str(f / "data"), _data_for(n, config), replace(refine, init=str(f)), m)
+        jobs = [(n, str(f / "refine"), str(f / "data"), _data_for(n, config), replace(refine, init=str(f)), m, unit)
                 for n, f, m in zip(networks, folders, extra) if m > 0]
         for _ in tqdm(map_unordered(_fit_network, jobs, workers=config.workers), total=len(jobs), desc="refine",
                       unit="network", disable=not config.train.progress):
             pass
     nets = [_best_network(f, n.body.name) for n, f in zip(networks, folders)]
     return compose_and_evaluate(body, out, config, nets,
-                                [None if a is None else a + b for a, b in zip(first, [e or 0.0 for e in extra])])
+                                [None if a is None else a + b for a, b in zip(first, [e or 0.0 for e in extra])], unit)
+
+
+def _budget(config: LinkFitConfig) -> tuple[float | None, str]:
+    """All networks' budget and its unit: wall-clock minutes where given, else steps."""
+    if config.train_minutes is not None:
+        return config.train_minutes, "minutes"
+    return config.train_steps, "steps"
+
+
+def _steps_per_epoch(config: TrainConfig, dataset) -> int:
+    """Steps in one epoch of ``config`` on ``dataset`` (the training loop's own rule where none is set)."""
+    return config.steps_per_epoch or max(1, int(np.ceil(0.8 * len(dataset) / config.batch_size)))
 
 
 def _data_for(network: LinkNetwork, config: LinkFitConfig) -> SurfaceDataConfig:
@@ -220,17 +243,18 @@ def group_networks(body, out: str | os.PathLike, max_area: float | None = None) 
 
 
 def compose_and_evaluate(body, out: str | os.PathLike, config: LinkFitConfig, nets: list,
-                         minutes: list[float | None] | None = None) -> dict:
+                         shares: list[float | None] | None = None, unit: str = "steps") -> dict:
     """Compose the networks into a LinkField, save it in ``out``, evaluate it on the held-out configurations
-    (eval.json, eval.md, the safety margin in model.json) and draw its pictures."""
+    (eval.json, eval.md, the safety margin in model.json) and draw its pictures; ``shares`` are the networks'
+    budgets in ``unit`` (steps or minutes), recorded with the model."""
     from redsdf.evaluation.pictures import write_pictures
 
     out = Path(out)
     networks = link_networks(body, config.max_area)
-    minutes = minutes or [None] * len(networks)
+    shares = shares or [None] * len(networks)
     metadata = {"body": body.describe(), "joint_units": body.joint_units,
                 "training": {"groups": [{"frame": n.frame, "label": n.label, "links": list(_links_of(body, n)),
-                                         "area_m2": n.area, "minutes": m} for n, m in zip(networks, minutes)],
+                                         "area_m2": n.area, unit: m} for n, m in zip(networks, shares)],
                              "config": asdict(config.train), "max_area": config.max_area,
                              "points_per_m2": config.points_per_m2, "refine_share": config.refine_share}}
     model = from_networks(body.chain, nets, [n.frame for n in networks], body.base, body.centre, body.radius,
