@@ -664,8 +664,10 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("urdf", nargs="?", help=argparse.SUPPRESS)
     ft.add_argument("--out", required=True, help="model folder")
     ft.add_argument("--budget", default="default", choices=("tiny", "minute", "default", "hour"),
-                    help="training time: tiny: seconds (tests); minute: a rough model; default: 30 min; hour: a good model")
-    ft.add_argument("--train-minutes", type=float, help="override the budget's training time")
+                    help="training steps, the same model on any machine: tiny (tests, seconds); minute (a rough "
+                         "model, about a minute here); default (the shipped models' recipe, 20 to 30 minutes); hour")
+    ft.add_argument("--train-minutes", type=float, help="train for this wall-clock time instead of the budget's "
+                    "steps (epochs planned by this machine's speed)")
     ft.add_argument("--eval-configs", type=int, help="articulated bodies: held-out configurations evaluated")
     ft.add_argument("--kind", choices=("network", "links"), default="network",
                     help="articulated bodies: one network d(x, q) (the paper's), or one static network per rigid "
