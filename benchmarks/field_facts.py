@@ -48,7 +48,7 @@ def ecomann_sheets(body_name: str, model_path: str) -> None:
     import redsdf
     from redsdf.geometry.bodies import Body, load_body
     from redsdf.geometry.exact import ExactDistance
-    from redsdf.evaluation.pictures import level_set_mesh
+    from redsdf.evaluation.level_sets import level_set_mesh
     from redsdf.data.surface import sample_dense
 
     body, model = load_body(body_name), redsdf.load(model_path)

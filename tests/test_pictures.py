@@ -11,7 +11,7 @@ import pytest
 import torch
 import trimesh
 
-from redsdf.evaluation import pictures
+from redsdf.evaluation import level_sets, pictures
 from redsdf.errors import InputError, RedsdfError
 from redsdf.geometry.bodies import Body
 from redsdf.model.field import Field
@@ -55,7 +55,7 @@ def _no_temporaries(folder) -> list[str]:
 def test_evaluate_in_chunks_equals_one_call(field):
     points = np.random.default_rng(1).uniform(-1, 1, size=(1000, 3))
     d_one, g_one = field.distance(points)
-    d_chunked, g_chunked = pictures.evaluate(field, points, chunk=77)
+    d_chunked, g_chunked = level_sets.evaluate(field, points, chunk=77)
     assert d_chunked.shape == (1000,) and g_chunked.shape == (1000, 3)
     assert np.array_equal(d_chunked, d_one), f"max diff {np.abs(d_chunked - d_one).max()}"
     assert np.array_equal(g_chunked, g_one)
@@ -72,7 +72,7 @@ def test_nice_levels_are_round_and_leave_out_zero():
 
 def test_level_set_mesh_of_sphere_lies_on_sphere(field):
     resolution, padding = 40, 1.1
-    mesh = pictures.level_set_mesh(field, CENTRE, RADIUS, resolution=resolution, padding=padding)
+    mesh = level_sets.level_set_mesh(field, CENTRE, RADIUS, resolution=resolution, padding=padding)
     cell = 2 * padding * RADIUS / (resolution - 1)
     error = np.abs(np.linalg.norm(mesh.vertices - CENTRE, axis=1) - RADIUS)
     worst = int(np.argmax(error))
@@ -83,18 +83,18 @@ def test_level_set_mesh_of_sphere_lies_on_sphere(field):
 
 
 def test_level_set_mesh_at_a_positive_level_is_a_larger_sphere(field):
-    mesh = pictures.level_set_mesh(field, CENTRE, RADIUS, level=0.05, resolution=32, padding=1.5)
+    mesh = level_sets.level_set_mesh(field, CENTRE, RADIUS, level=0.05, resolution=32, padding=1.5)
     radii = np.linalg.norm(mesh.vertices - CENTRE, axis=1)
     assert np.abs(radii - (RADIUS + 0.05)).max() < 2 * 1.5 * RADIUS / 31
 
 
 def test_level_set_mesh_raises_when_the_level_is_never_crossed(field):
     with pytest.raises(RedsdfError, match="level -10 m is not crossed"):
-        pictures.level_set_mesh(field, CENTRE, RADIUS, level=-10.0, resolution=8)
+        level_sets.level_set_mesh(field, CENTRE, RADIUS, level=-10.0, resolution=8)
 
 
 def test_level_set_points_lie_on_the_level(field):
-    points = pictures.level_set_points(field, CENTRE, RADIUS, level=0.2, count=3000, seed=3)
+    points = level_sets.level_set_points(field, CENTRE, RADIUS, level=0.2, count=3000, seed=3)
     assert points.ndim == 2 and points.shape[1] == 3
     assert len(points) > 2900, f"only {len(points)} of 3000 points converged"
     error = np.abs(np.linalg.norm(points - CENTRE, axis=1) - (RADIUS + 0.2))
@@ -104,9 +104,9 @@ def test_level_set_points_lie_on_the_level(field):
 
 
 def test_level_set_points_are_reproducible_by_seed(field):
-    a = pictures.level_set_points(field, CENTRE, RADIUS, count=200, seed=5)
-    b = pictures.level_set_points(field, CENTRE, RADIUS, count=200, seed=5)
-    c = pictures.level_set_points(field, CENTRE, RADIUS, count=200, seed=6)
+    a = level_sets.level_set_points(field, CENTRE, RADIUS, count=200, seed=5)
+    b = level_sets.level_set_points(field, CENTRE, RADIUS, count=200, seed=5)
+    c = level_sets.level_set_points(field, CENTRE, RADIUS, count=200, seed=6)
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
 
@@ -118,11 +118,11 @@ def test_project_to_level_drops_points_with_zero_gradient():
         def _query(self, x, q):
             return torch.ones(len(x)), torch.zeros(len(x), 3)
 
-    moved, residual = pictures.project_to_level(Flat(), np.zeros((4, 3)), level=0.0)
+    moved, residual = level_sets.project_to_level(Flat(), np.zeros((4, 3)), level=0.0)
     assert np.array_equal(moved, np.zeros((4, 3)))
     assert np.isnan(residual).all()
     with pytest.raises(RedsdfError, match="no point reached"):
-        pictures.level_set_points(Flat(), np.zeros(3), 1.0, count=10)
+        level_sets.level_set_points(Flat(), np.zeros(3), 1.0, count=10)
 
 
 def test_slice_image_draws_the_field(field, body, tmp_path):
@@ -167,7 +167,7 @@ def test_zoom_point_is_on_the_sphere_facing_x(body):
 def test_render_mesh_decimates_and_writes(field, tmp_path):
     import matplotlib.image
 
-    mesh = pictures.level_set_mesh(field, CENTRE, RADIUS, resolution=40)
+    mesh = level_sets.level_set_mesh(field, CENTRE, RADIUS, resolution=40)
     assert len(mesh.faces) > 2000
     out = pictures.render_mesh(mesh, tmp_path / "mesh.png", title="sphere", max_faces=1000)
     pixels = matplotlib.image.imread(out)[..., :3]
@@ -177,12 +177,12 @@ def test_render_mesh_decimates_and_writes(field, tmp_path):
 
 def test_save_points_ply_round_trips(tmp_path):
     points = np.random.default_rng(0).normal(size=(50, 3))
-    out = pictures.save_points_ply(points, tmp_path / "cloud.ply")
+    out = level_sets.save_points_ply(points, tmp_path / "cloud.ply")
     loaded = trimesh.load(out)
     assert np.allclose(np.asarray(loaded.vertices), points, atol=1e-6)
     assert _no_temporaries(tmp_path) == []
     with pytest.raises(InputError, match=r"shape \(N, 3\)"):
-        pictures.save_points_ply(np.zeros((4, 2)), tmp_path / "bad.ply")
+        level_sets.save_points_ply(np.zeros((4, 2)), tmp_path / "bad.ply")
 
 
 def test_write_pictures_writes_the_standard_set(field, body, tmp_path):
@@ -226,6 +226,6 @@ def test_project_to_level_gives_up_points_thrown_far():
             gradient[:, 0] = 2e-6
             return 2e-6 * x[:, 0] + 1.0, gradient
 
-    moved, residual = pictures.project_to_level(Shallow(), np.zeros((3, 3)), level=-1e6, iterations=3)
+    moved, residual = level_sets.project_to_level(Shallow(), np.zeros((3, 3)), level=-1e6, iterations=3)
     assert np.isnan(residual).all(), residual
     assert np.isfinite(moved).all()

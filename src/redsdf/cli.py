@@ -1,4 +1,7 @@
-"""The command line: a thin shell that fills the library's configs, calls one function, and turns errors into one line."""
+"""The command line: a thin shell that fills the library's configs, calls one function, and turns errors into one line.
+
+Longer than a module should be only because every command spells out its options here; no numerics live here.
+"""
 
 from __future__ import annotations
 

@@ -161,7 +161,7 @@ def chamfer_mm(field: Field, body: Body, q=None, resolution: int = 128, count: i
     """Symmetric Chamfer distance (mean of both directions, mm) between the field's 0-level set and the body."""
     import trimesh
 
-    from redsdf.evaluation.pictures import level_set_mesh
+    from redsdf.evaluation.level_sets import level_set_mesh
     from redsdf.data.surface import sample_dense
 
     learned = level_set_mesh(field, body.centre, body.radius, q=q, level=0.0, resolution=resolution)

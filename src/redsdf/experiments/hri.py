@@ -352,7 +352,7 @@ def scene_picture(config: HriExperimentConfig, out: Path, path: Path, time_s: fl
     point cloud (paper Fig. 3b)."""
     from redsdf.envs.bullet import project
     from redsdf.experiments import report
-    from redsdf.evaluation.pictures import level_set_points
+    from redsdf.evaluation.level_sets import level_set_points
 
     setup = _setup(config, prepare_clips(config, out, 1, False))
     env, controllers = _scene(setup)

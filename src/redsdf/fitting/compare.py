@@ -126,7 +126,8 @@ def compare(source: str | os.PathLike | Body, out: str | os.PathLike, config: Co
 
 def method_pictures(model, body: Body, out_dir: Path, config: CompareConfig) -> None:
     """The grid's four pictures of one method; a method without a 0-level set gets no mesh picture."""
-    from redsdf.evaluation.pictures import level_set_mesh, render_mesh, save_mesh_ply, slice_image, zoom_point
+    from redsdf.evaluation.level_sets import level_set_mesh, save_mesh_ply
+    from redsdf.evaluation.pictures import render_mesh, slice_image, zoom_point
 
     out_dir.mkdir(parents=True, exist_ok=True)
     centre, radius = body.centre, body.radius

@@ -27,6 +27,8 @@ group (the closed-form point Jacobians of the chain). With ``smooth`` > 0 the mi
 -k log sum exp(-d_g / k), so that the gradient stays continuous across link boundaries.
 
 Peers: RDF (Li et al. 2023, Bernstein polynomials per link), RNDF (ICRA 2025, per-link network outputs).
+
+Its length is the query's: pruning, the stacked pass, the far-field hand-over and the q-gradient belong together.
 """
 
 from __future__ import annotations

@@ -165,7 +165,7 @@ def picture_episode(config: HandoverExperimentConfig, out: Path) -> None:
 def _level_set_frame(scene: HandoverScene, config: HandoverExperimentConfig, time_s: float):
     """(time, image, pixels) of the scene now with the keep-out level set of the person's estimate."""
     from redsdf.envs.bullet import project
-    from redsdf.evaluation.pictures import level_set_points
+    from redsdf.evaluation.level_sets import level_set_points
 
     estimate, field = scene.loop.estimate, scene.human_field
     radius = float(getattr(field, "radius", None) or field.metadata["body"]["radius"])
