@@ -24,6 +24,7 @@ CACHE = Path.home() / ".cache" / "redsdf" / "bullet"  # URDFs and hull meshes wr
 # and with the open link pieces closed by their hulls, TIAGo++'s arm link 5 grazes its tool link by 0.1 to 0.3 mm
 # in many configurations, where the meshes do not touch (the mesh check counts penetrations over 2 mm).
 CONTACT_DEPTH = 0.001  # metres
+DRIVES = ("velocity", "position+velocity", "position")  # how ``BulletRobot.drive`` makes the joints follow
 
 
 def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = CACHE) -> Path:
@@ -121,11 +122,16 @@ class ControlLoopConfig:
     substeps: int = 4  # physics steps per control step (authors: 240 Hz)
     collision: str = "visual"  # what collides in the simulation: the link meshes every distance model is built
     # from ("visual", convex pieces by V-HACD) or the URDF's collision meshes ("urdf"; PAL's, coarser)
+    drive: str = "velocity"  # how the motors follow the command: pybullet's velocity control (the joints move at
+    # the command, 1.00 of it), "position+velocity" (position targets with the velocity: 1.2 times it) or
+    # "position" (position targets alone: 0.34 of it); measured by benchmarks/bench_tracking.py
 
     def __post_init__(self) -> None:
         if self.control_hz <= 0 or self.episode_s <= 0 or self.substeps < 1:
             raise ValueError(f"need positive control_hz, episode_s and substeps, got {self.control_hz}, "
                              f"{self.episode_s}, {self.substeps}")
+        if self.drive not in DRIVES:
+            raise ValueError(f"drive must be one of {', '.join(DRIVES)}, got '{self.drive}'")
 
     @property
     def dt(self) -> float:
@@ -138,11 +144,13 @@ class ControlLoopConfig:
 
 @dataclass(frozen=True)
 class Contact:
-    """Two links of the simulation touching or interpenetrating (``depth`` metres, positive when they overlap)."""
+    """Two links of the simulation interpenetrating: ``depth`` metres (positive), the deepest over the control
+    step's physics sub-steps, and ``substep``, the first sub-step (0-based) in which they overlapped."""
 
     link_a: str
     link_b: str
     depth: float
+    substep: int = 0
 
 
 class BulletRobot:
@@ -190,6 +198,7 @@ class BulletRobot:
         self.joint_names = tuple(joint_names)
         self._controlled = [self.joint_index[n] for n in joint_names]
         self._exempt_pairs()
+        self._overlaps: dict[tuple[int, int, int], tuple[float, int]] = {}  # (body, link, its link) -> (depth, substep)
 
     def _call(self, name: str, *args, **kwargs):
         return getattr(self.p, name)(*args, **kwargs, physicsClientId=self.client)
@@ -236,6 +245,7 @@ class BulletRobot:
             positions = [self._call("getJointState", self.robot, k)[0] for k in held_indices]
             self._call("setJointMotorControlArray", self.robot, held_indices, self.p.POSITION_CONTROL,
                        targetPositions=positions)
+        self.detect()
 
     def q(self) -> np.ndarray:
         """(dof,) the controlled joints' positions, radians or metres."""
@@ -250,8 +260,7 @@ class BulletRobot:
         velocities = {} if qdot is None else {"targetVelocities": [float(v) for v in qdot]}
         self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.POSITION_CONTROL,
                    targetPositions=[float(v) for v in q_target], **velocities)
-        for _ in range(self.substeps):
-            self._call("stepSimulation")
+        self._simulate()
 
     def step_velocity(self, qdot: np.ndarray) -> None:
         """Drive the controlled joints at qdot (dof,) rad/s or m/s by pybullet's velocity control for one control
@@ -259,21 +268,58 @@ class BulletRobot:
         targets lag or overshoot it (``step``)."""
         self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.VELOCITY_CONTROL,
                    targetVelocities=[float(v) for v in qdot])
-        for _ in range(self.substeps):
-            self._call("stepSimulation")
+        self._simulate()
 
-    def contacts(self) -> list[Contact]:
-        """Self-contacts of the last step between links that are not exempt, deeper than CONTACT_DEPTH, deepest
-        first."""
-        found = [Contact(self.link_names[c[3]], self.link_names[c[4]], -c[8])
-                 for c in self._call("getContactPoints", self.robot, self.robot) if c[8] < -CONTACT_DEPTH]
+    def drive(self, qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray, how: str = "velocity") -> None:
+        """Move the controlled joints by qdot (dof,) rad/s or m/s for one control period, the period's end kept
+        within [lower, upper] (dof,): by velocity control, position targets with the velocity, or position targets
+        alone (``DRIVES``)."""
+        q = self.q()
+        q_target = np.clip(q + np.asarray(qdot, dtype=np.float64) * self.dt, lower, upper)
+        if how == "velocity":
+            self.step_velocity((q_target - q) / self.dt)
+        elif how == "position+velocity":  # the motors track the velocity too: position targets alone lag it
+            self.step(q_target, (q_target - q) / self.dt)
+        else:
+            self.step(q_target)
+
+    def _simulate(self) -> None:
+        """One control period of physics, every overlap of the robot kept from each sub-step: a link that passes
+        through another within a period counts, not only one still inside it at the period's end."""
+        self._overlaps = {}
+        for substep in range(self.substeps):
+            self._call("stepSimulation")
+            self._record_overlaps(substep)
+
+    def _record_overlaps(self, substep: int) -> None:
+        """Keep the deepest overlap of each (body, link, its link) pair so far, and the sub-step it began in."""
+        for c in self._call("getContactPoints", self.robot):  # the robot as body A: itself and every other body
+            key, depth = (c[2], c[3], c[4]), -c[8]
+            first = self._overlaps.get(key, (0.0, substep))
+            if depth > first[0]:
+                self._overlaps[key] = (depth, first[1])
+
+    def detect(self) -> None:
+        """The overlaps of the pose as it stands (after ``reset`` or ``move``), without stepping the physics."""
+        self._call("performCollisionDetection")
+        self._overlaps = {}
+        self._record_overlaps(0)
+
+    def contacts(self, min_depth: float = CONTACT_DEPTH) -> list[Contact]:
+        """Self-contacts of the last control period between links that are not exempt, overlapping by more than
+        ``min_depth`` metres in any of its sub-steps (0: any overlap), deepest first."""
+        found = [Contact(self.link_names[a], self.link_names[b], depth, substep)
+                 for (body, a, b), (depth, substep) in self._overlaps.items()
+                 if body == self.robot and depth > min_depth]
         return sorted(found, key=lambda c: -c.depth)
 
-    def contacts_with(self, others: dict[int, str]) -> list[Contact]:
-        """Contacts of the last step between the robot and the bodies ``others`` (id -> the name to report:
-        ``add_box``'s ids, a ``PosedBody``'s ``names``), deeper than CONTACT_DEPTH, deepest first."""
-        found = [Contact(self.link_names[c[3]], others[c[2]], -c[8])
-                 for c in self._call("getContactPoints", self.robot) if c[2] in others and c[8] < -CONTACT_DEPTH]
+    def contacts_with(self, others: dict[int, str], min_depth: float = CONTACT_DEPTH) -> list[Contact]:
+        """Contacts of the last control period between the robot and the bodies ``others`` (id -> the name to
+        report: ``add_box``'s ids, a ``PosedBody``'s ``names``), overlapping by more than ``min_depth`` metres in
+        any of its sub-steps, deepest first."""
+        found = [Contact(self.link_names[a], others[body], depth, substep)
+                 for (body, a, _), (depth, substep) in self._overlaps.items()
+                 if body in others and depth > min_depth]
         return sorted(found, key=lambda c: -c.depth)
 
     def add_box(self, half_extents, centre, rgba=(0.72, 0.55, 0.38, 1.0)) -> int:

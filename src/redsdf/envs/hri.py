@@ -49,15 +49,11 @@ class SharedWorkspaceConfig(ControlLoopConfig):
     tucked_left: tuple[float, ...] = (0.0, np.pi / 2, np.pi / 2, np.pi / 2, 0.0, -1.41, 0.0)  # radians, held: the
     # authors', but for joint 6, whose -pi/2 lies outside its limit (+-1.414)
     human_start_s: float = 0.0  # where in the clip an episode starts
-    drive: str = "velocity"  # how the motors follow the command: pybullet's velocity control (the joints move at
-    # the command) or "position+velocity", position targets with the velocity (1.2 times it; issue 12's table)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.targets < 1:
             raise ValueError(f"need at least one target, got {self.targets}")
-        if self.drive not in ("position+velocity", "velocity"):
-            raise ValueError(f"drive must be 'position+velocity' or 'velocity', got '{self.drive}'")
 
 
 @dataclass
@@ -136,12 +132,7 @@ class SharedWorkspaceEnv:
     def step(self, qdot: np.ndarray) -> SharedStep:
         """Apply joint velocities (8,) rad/s (m/s for the torso) for one control period, then move the person
         on to the clip's frame at the new time."""
-        q = self.robot.q()
-        q_target = np.clip(q + np.asarray(qdot) * self.config.dt, self.lower, self.upper)
-        if self.config.drive == "velocity":
-            self.robot.step_velocity((q_target - q) / self.config.dt)
-        else:  # the motors track the commanded velocity too: position targets alone lag it threefold
-            self.robot.step(q_target, (q_target - q) / self.config.dt)
+        self.robot.drive(qdot, self.lower, self.upper, self.config.drive)
         contacts = {"human": self.robot.contacts_with(self.human.names),
                     "table": self.robot.contacts_with({self.table: "table"}), "self": self.robot.contacts()}
         human = self.pose_human(self.time_s + self.config.dt)

@@ -32,6 +32,8 @@ class WholeBodyTaskConfig(ControlLoopConfig):
     settle_s: float = 1.0  # an episode ends early once both hands have held their targets and the commanded speed
     # has stayed under settle_speed for this long: the rest of the 30 s would repeat the same still state; 0: never
     settle_speed: float = 1e-3  # rad/s (m/s for the torso), the largest joint speed of a still robot
+    drive: str = "position"  # position targets alone, as the whole-body tables were measured (the joints move at
+    # 0.34 of the command); "velocity" follows it exactly (ControlLoopConfig.drive)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -47,8 +49,8 @@ class StepResult:
 
 
 class WholeBodyEnv:
-    """TIAGo++ in pybullet for the whole-body task. Give it joint velocities; it integrates them into position
-    targets (q + qdot dt, clipped to the limits) and reports hands and self-contacts."""
+    """TIAGo++ in pybullet for the whole-body task. Give it joint velocities; the motors follow them (``drive``,
+    the period's end clipped to the limits) and it reports hands and self-contacts."""
 
     def __init__(self, config: WholeBodyTaskConfig | None = None, body: ArticulatedBody | None = None):
         self.config = config or WholeBodyTaskConfig()
@@ -101,8 +103,7 @@ class WholeBodyEnv:
 
     def step(self, qdot: np.ndarray) -> StepResult:
         """Apply joint velocities (15,) rad/s (m/s for the torso) for one control period."""
-        q_target = np.clip(self.robot.q() + np.asarray(qdot) * self.config.dt, self.lower, self.upper)
-        self.robot.step(q_target)
+        self.robot.drive(qdot, self.lower, self.upper, self.config.drive)
         return StepResult(self.robot.q(), self.hands(), self.robot.contacts())
 
     def hands(self) -> dict[str, np.ndarray]:
