@@ -171,6 +171,18 @@ def cmd_data_human(args) -> None:
 def cmd_clips(args) -> None:
     import math
 
+    if args.bvh:
+        from redsdf.motion.bvh import read_joint_map
+        from redsdf.motion.retarget import RetargetConfig, import_bvh_files
+
+        joint_map = read_joint_map(args.joint_map) if args.joint_map else None
+        config = RetargetConfig(fps=args.fps, place=args.place)
+        for path, report in import_bvh_files(args.bvh, args.out, config, joint_map):
+            errors = sorted(report.bone_error_deg.items(), key=lambda item: -item[1][0])
+            print(f"{path}: {report.frames} frames at {config.fps:g} Hz, {report.joint_map} names, scale "
+                  f"{report.scale:.4g} m per unit; bone direction error mean {errors[0][1][0]:.1f} deg at worst "
+                  f"({errors[0][0]}); {len(report.clamped)} joints clamped")
+        return
     if args.amass:
         from redsdf.geometry.smpl import SmplBody, SmplSpec
         from redsdf.motion import write_clip
@@ -559,7 +571,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.set_defaults(run=cmd_bench)
 
     cl = commands.add_parser("clips", help="human motion clips: pick-and-place motions of the default human at "
-                             "the shared-workspace table, or AMASS files for a SMPL body")
+                             "the shared-workspace table, AMASS files for a SMPL body, or BVH motion capture for "
+                             "the default human")
     cl.add_argument("--out", required=True, help="folder for the clips (clips already there are kept)")
     cl.add_argument("--count", type=int, default=10, help="generated clips")
     cl.add_argument("--seed", type=int, default=0, help="first clip's seed (the HRI experiment uses 0 up; the "
@@ -569,6 +582,19 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--amass", metavar="DIR", help="convert the AMASS .npz files here instead (needs --smpl)")
     cl.add_argument("--smpl", metavar="MODEL_DIR", help="with --amass: your SMPL model files")
     cl.add_argument("--every", type=int, default=4, help="with --amass: keep every n-th frame (120 Hz -> 30 Hz)")
+    cl.add_argument("--bvh", metavar="FILE_OR_DIR", help="convert these BVH motion captures (a file, or a folder's "
+                    "*.bvh) onto the default human instead: CMU, Mixamo, Biovision-style and redsdf names are "
+                    "recognised")
+    cl.add_argument("--joint-map", metavar="FILE", help="with --bvh: a JSON object from roles (Hips, Spine, Chest, "
+                    "Neck, Head, LeftShoulder, LeftArm, LeftForeArm, LeftHand, LeftUpLeg, LeftLeg, LeftFoot, LeftToe "
+                    "and Right...) to the file's joint names")
+    from redsdf.motion.retarget import PLACES, RetargetConfig
+
+    cl.add_argument("--fps", type=float, default=RetargetConfig.fps, help="with --bvh: the clips' frame rate "
+                    "(default: the generated clips')")
+    cl.add_argument("--place", choices=PLACES, default=RetargetConfig.place,
+                    help="with --bvh: where the person is: as recorded; in place (the pelvis kept over the origin); "
+                    "across the table facing the robot, in place; or walking along the table's far side")
     cl.add_argument("--quiet", action="store_true", help="no progress bar")
     cl.set_defaults(run=cmd_clips)
 
