@@ -194,7 +194,7 @@ def articulated_budget(name: str) -> ArticulatedFitConfig:
                                      TrainConfig(epochs=2, steps_per_epoch=3, batch_size=256, val_rows=2_000,
                                                  model=ReDSDFConfig(hidden=64)),
                                      small_eval, eval_configs=2, picture_resolution=40, mesh_resolution=32),
-        # Few configurations are memorised, not learned (README, "Articulated bodies"): many with few points each.
+        # Few configurations are memorised, not learned (docs/articulated.md): many with few points each.
         "minute": ArticulatedFitConfig(ArticulatedDataConfig(configs=240, surface_points=500),
                                        TrainConfig(epochs=90, steps_per_epoch=50, batch_size=2048, val_rows=10_000,
                                                    model=ReDSDFConfig(hidden=128)),
