@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -65,6 +65,13 @@ class ArticulatedBody(Reach):
         if not self.link_names:
             raise InputError(f"no link with geometry is left of {spec.urdf} after excluding {', '.join(spec.exclude)}")
         self.chain = full.restricted(list(self.link_names), self._configuration(spec, full))
+        # A person of another size: each link scaled about its own frame, the joints' offsets with their parents
+        frames = sorted({self.chain.rigid_frame(n) for n in self.link_names}, key=self.chain.link_index.get)
+        self.link_ratio = link_ratios(self.chain, frames, spec.scale, dict(spec.segments))
+        if spec.scale != 1 or spec.segments:
+            self.chain = self.chain.scaled(self.link_ratio)
+            geometry = {n: [_scaled(m, self.link_ratio[n]) for m in geometry[n]] for n in self.link_names}
+            self.hull_meshes = {n: _scaled(m, self.link_ratio[n]) for n, m in self.hull_meshes.items()}
         if spec.range_fraction < 1:  # a smaller configuration space around the reference pose
             reference = np.clip(0.0, self.chain.lower, self.chain.upper)
             self.chain.lower = reference - spec.range_fraction * (reference - self.chain.lower)
@@ -136,7 +143,43 @@ class ArticulatedBody(Reach):
             if joint is None or joint.type != "fixed":
                 raise InputError(f"frame '{frame}' is not fixed to a link of body '{self.name}'")
             offset, link = joint.origin @ offset, joint.parent
-        return link, offset[:3, 3]
+        return link, offset[:3, 3] * self.link_ratio[link]  # fixed below it: scaled with it
+
+    # --- size --------------------------------------------------------------------------------------------------
+
+    @cached_property
+    def height(self) -> float:
+        """Metres from the lowest to the highest point of the body at ``default_q`` (base frame z): a person's
+        height, soles to crown (the default human: ``HUMAN_HEIGHT``)."""
+        z = np.concatenate([part.vertices[:, 2] for part in self.posed(self.default_q).parts])
+        return float(z.max() - z.min())
+
+    def scaled(self, scale: float = 1.0, segments: dict[str, float] | None = None) -> "ArticulatedBody":
+        """This body ``scale`` times larger about its chain's root, each rigid group named in ``segments`` (group
+        frame -> ratio) that much larger again about its frame (``link_ratios``); its exact distance is the
+        rescaled meshes'. Scaling a scaled body multiplies the factors."""
+        merged = dict(self.spec.segments)
+        for name, ratio in (segments or {}).items():
+            merged[name] = merged.get(name, 1.0) * ratio
+        frames = sorted({self.chain.rigid_frame(n) for n in self.link_names}, key=self.chain.link_index.get)
+        relative = link_ratios(self.chain, frames, scale, segments)
+        # What the spec would build, without reading the URDF again: the meshes and offsets scaled further
+        body = object.__new__(ArticulatedBody)
+        body.__dict__ = {k: v for k, v in self.__dict__.items()
+                         if not isinstance(getattr(ArticulatedBody, k, None), cached_property)}
+        body.spec = replace(self.spec, scale=self.spec.scale * scale, segments=tuple(merged.items()))
+        body.chain = self.chain.scaled(relative)
+        body.link_ratio = {n: r * relative[n] for n, r in self.link_ratio.items()}
+        body.links = tuple(Body(link.name, tuple(_scaled(p, relative[n]) for p in link.parts))
+                           for n, link in zip(self.link_names, self.links))
+        body.hull_meshes = {n: _scaled(m, relative[n]) for n, m in self.hull_meshes.items()}
+        return body
+
+    def placed(self, links: list[str], offsets: np.ndarray) -> np.ndarray:
+        """Points (K, 3) metres fixed to ``links`` (K,), given in the link frames of this body at its own size
+        (scale 1: a landmark of ``perception.keypoints``), in the link frames of this body as scaled."""
+        ratios = np.array([self.link_ratio[link] for link in links], dtype=np.float64)
+        return np.asarray(offsets, dtype=np.float64).reshape(-1, 3) * ratios[:, None]
 
     # --- geometry ------------------------------------------------------------------------------------------------
 
@@ -280,6 +323,49 @@ def _hull(link: str, below: list[str], geometry: dict, chain: Chain, poses: np.n
     # Rounded to a nanometre first: the hull of nearly coplanar points (a finger's flat sides) changes its
     # triangles with the last bits of the kinematics' products, and with them the body's fingerprint
     return trimesh.convex.convex_hull(np.round(np.concatenate(vertices), 9))
+
+
+def _scaled(mesh: trimesh.Trimesh, ratio: float) -> trimesh.Trimesh:
+    """A copy of ``mesh`` scaled by ``ratio`` about its frame's origin (the mesh itself when the ratio is 1)."""
+    return mesh if ratio == 1 else mesh.copy().apply_scale(ratio)
+
+
+def link_ratios(chain: Chain, frames: list[str], scale: float = 1.0, segments: dict[str, float] | None = None
+                ) -> dict[str, float]:
+    """Per link of ``chain``, the factor its geometry and its child joints' offsets are scaled by: ``scale``
+    times the ratio ``segments`` gives the nearest of ``frames`` (the rigid groups' frames) at or above the link
+    (1 for a frame not named). A link between two frames (a shoulder's links without geometry) goes with the
+    frame above it: the clavicle's offset to the shoulder is the thorax's width. InputError for a segment that is
+    no frame."""
+    segments = segments or {}
+    unknown = [name for name in segments if name not in frames]
+    if unknown:
+        raise InputError(f"segment '{unknown[0]}' is not a rigid group's frame; they are {', '.join(frames)}")
+    ratios: dict[str, float] = {}
+    for link in chain.link_names:  # parents before children
+        parent = chain.parent_of(link)
+        if link in frames:
+            ratios[link] = scale * segments.get(link, 1.0)
+        else:
+            ratios[link] = scale if parent is None else ratios[parent]
+    return ratios
+
+
+# The default human (example-robot-data's mannequin) from its soles to its crown at rest: ``ArticulatedBody.height``
+HUMAN_HEIGHT = 1.787  # metres
+
+
+def load_human(height: float | None = None, segments: dict[str, float] | None = None) -> ArticulatedBody:
+    """The default human ``height`` metres tall (None: its own, ``HUMAN_HEIGHT``), its proportions changed by
+    ``segments`` (group frame -> ratio, ``{"left_upperleg": 1.1, ...}``) before the whole is scaled to the height.
+    InputError for a height outside 0.5 to 2.5 m."""
+    if height is not None and not 0.5 <= height <= 2.5:
+        raise InputError(f"a person's height must be 0.5 to 2.5 m, got {height}")
+    body = load_articulated("human")
+    target = body.height if height is None else height
+    if segments:
+        body = body.scaled(1.0, segments)
+    return body if abs(target - body.height) < 1e-9 else body.scaled(target / body.height)
 
 
 _ANCHORS = 64  # surface points per link for the upper bound of ArticulatedDistance.query

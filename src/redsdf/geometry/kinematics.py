@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -312,6 +312,19 @@ class Chain:
         if joint_names is None:
             joint_names = tuple(n for n in self.joint_names if n in names)
         return Chain(joints, joint_names, {k: v for k, v in self.fixed_values.items() if k in names})
+
+    def scaled(self, ratios: dict[str, float]) -> "Chain":
+        """The chain of a body whose every link is scaled about its own frame by ``ratios[link]`` (1 for a link
+        not named): each joint's origin moves by the ratio of its parent link (the joint sits on the parent),
+        its rotation and axis stay, and so do q, the limits and the fixed values."""
+        joints = []
+        for joint in self.joints.values():
+            origin = np.array(joint.origin, dtype=np.float64)
+            origin[:3, 3] *= ratios.get(joint.parent, 1.0)
+            joints.append(replace(joint, origin=origin))
+        chain = Chain(joints, self.joint_names, self.fixed_values)
+        chain.lower, chain.upper = self.lower.copy(), self.upper.copy()
+        return chain
 
     def subtree(self, link: str) -> list[str]:
         """``link`` and every link below it."""

@@ -33,12 +33,17 @@ class BodySpec:
     # of the reference pose (zero clipped into the limits); 1 is the URDF's limits
     limits: tuple[tuple[str, float, float], ...] = ()  # (joint, lower, upper) radians or metres, set after
     # range_fraction and within the URDF's: a configuration space of one's own (the poses of motion clips)
+    scale: float = 1.0  # every link and joint offset scaled by this about the chain's root (a taller person)
+    segments: tuple[tuple[str, float], ...] = ()  # (rigid-group frame, ratio): that group's links, and the
+    # offsets of the joints they carry, scaled by the ratio too (longer legs); ``articulated.link_ratios``
 
     def __post_init__(self) -> None:
         if self.up not in ("y", "z"):
             raise ValueError(f"up must be 'y' or 'z', got '{self.up}'")
         if not 0 < self.range_fraction <= 1:
             raise ValueError(f"range_fraction must be in (0, 1], got {self.range_fraction}")
+        if not self.scale > 0 or any(not ratio > 0 for _, ratio in self.segments):
+            raise ValueError(f"scale and segment ratios must be positive, got {self.scale} and {self.segments}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -49,6 +54,7 @@ class BodySpec:
         for key in ("exclude", "hull_below"):
             values[key] = tuple(values.get(key, ()))
         values["limits"] = tuple((str(n), float(lo), float(hi)) for n, lo, hi in values.get("limits", ()))
+        values["segments"] = tuple((str(n), float(r)) for n, r in values.get("segments", ()))
         if values.get("joints") is not None:
             values["joints"] = tuple(values["joints"])
         return cls(**values)

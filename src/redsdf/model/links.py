@@ -85,6 +85,9 @@ class LinkGroup:
     # distance from above (without them, the hull vertices, which lie on the surface too, serve)
     boxes: torch.Tensor | None = None  # (K, 2, 3) lower and upper corners of each of its pieces' boxes, group frame,
     # metres: the nearest box bounds the distance from below far more tightly than the bounding sphere
+    scale: float = 1.0  # the group's links scaled by this about its frame (a taller person): ``query`` is still
+    # the unscaled field, answered as scale * d(x / scale); centre, radius, reach, anchors, surface and boxes are
+    # the scaled group's (``LinkField.scaled``)
 
 
 class LinkField(Field):
@@ -147,6 +150,8 @@ class LinkField(Field):
                                            dtype=torch.float32)[:, None]
         nets = [g.net for g in self.groups]
         self._stack = StackedNetworks(nets) if batched and all(isinstance(n, ReDSDFNet) for n in nets) else None
+        self._scales = None if all(g.scale == 1 for g in self.groups) else torch.tensor(
+            [g.scale for g in self.groups], dtype=torch.float32)  # (G,)
 
     @property
     def centre(self) -> np.ndarray:
@@ -246,10 +251,15 @@ class LinkField(Field):
         in that group's frame: its network within its reach, the nearest hull vertex beyond, mixed linearly (with
         the mix's own gradient) in between. The networks answer in one stacked pass (``StackedNetworks``) when
         every group has one, else group by group (the reference, and the only way for exact or voxel groups)."""
+        # A scaled group's links are its field's scaled about its frame: d_s(x) = s d(x / s), the gradient unchanged
+        scale = None if self._scales is None else self._scales[group]
+        unit = x if scale is None else x / scale[:, None]
         if self._stack is not None:
-            d, g = self._stack(x, group, gradient)
+            d, g = self._stack(unit, group, gradient)
         else:
-            d, g = self._ask_each(group, x, gradient)
+            d, g = self._ask_each(group, unit, gradient)
+        if scale is not None:
+            d = d * scale
         offset = x - self._group_centres[group]
         gap = offset.norm(dim=1)
         reach = self._reaches[group]
@@ -350,6 +360,39 @@ class LinkField(Field):
         return LinkField(chain, self.groups, self._base, self.centre, self.radius, self.body_name, self.config,
                          metadata, batched=self._stack is not None)
 
+    def scaled(self, scale: float = 1.0, segments: dict[str, float] | None = None) -> "LinkField":
+        """The field of the body ``scale`` times larger about its chain's root, each group named in ``segments``
+        (group frame -> ratio, on top of ``scale``) that much larger again about its frame, as
+        ``ArticulatedBody.scaled`` builds it: the kinematics' offsets scaled by their parents' ratios
+        (``geometry.articulated.link_ratios``) and each group's answer d_r(x) = r d(x / r), its gradient unchanged.
+        Uniform scaling is exact (d_s(x, q) = s d(x / s, q)); so is a group's own ratio, but a real person's
+        longer thigh is not a larger one, so per-segment ratios are the nearest this field can come."""
+        from dataclasses import replace
+
+        from redsdf.geometry.articulated import link_ratios
+
+        frames = [g.name for g in self.groups]
+        ratios = link_ratios(self.chain, list(dict.fromkeys(frames)), scale, segments)
+        chain = self.chain.scaled(ratios)
+        groups = [replace(g, centre=np.asarray(g.centre) * r, radius=g.radius * r, reach=g.reach * r,
+                          anchors=_times(g.anchors, r), surface=_times(g.surface, r), boxes=_times(g.boxes, r),
+                          scale=g.scale * r) for g, r in ((g, ratios[g.name]) for g in self.groups)]
+        largest = max(ratios[f] for f in frames)
+        root = self._base[:3, 3]
+        centre = root + scale * (self.centre - root)  # x_c and R of the body about the chain's root
+        metadata = json.loads(json.dumps(self.metadata))
+        if "body" in metadata:  # the body it now answers for: its spec rebuilds it (ArticulatedBody.scaled)
+            body = metadata["body"]
+            spec = body.get("spec", {})
+            spec["scale"] = spec.get("scale", 1.0) * scale
+            merged = dict(map(tuple, spec.get("segments", [])))
+            for name, ratio in (segments or {}).items():
+                merged[name] = merged.get(name, 1.0) * ratio
+            spec["segments"] = [list(item) for item in merged.items()]
+            body.update(spec=spec, fingerprint=None, centre=centre.tolist(), radius=self.radius * largest)
+        return LinkField(chain, groups, self._base, centre, self.radius * largest, self.body_name, self.config,
+                         metadata, batched=self._stack is not None)
+
     # --- building and checkpoints ---------------------------------------------------------------------------------
 
     @classmethod
@@ -375,6 +418,8 @@ class LinkField(Field):
 
         if any(g.net is None for g in self.groups):
             raise ValueError("only groups with learned networks can be saved")
+        if self._scales is not None:
+            raise ValueError("a scaled field is a view: save the field it was scaled from, and scale it on loading")
         groups = [{"frame": g.name, "label": g.label or g.name, "centre": np.asarray(g.centre).tolist(), "radius": g.radius,
                    "reach": None if np.isinf(g.reach) else g.reach, "architecture": g.net.config.to_dict()}
                   for g in self.groups]
@@ -465,6 +510,11 @@ def _frames_chain(chain: Chain, frames: list[str]) -> Chain:
     drop a joint of q (or hold no joint at all)."""
     part = chain.restricted(sorted(set(frames), key=chain.link_index.get))
     return part if part.joint_names == chain.joint_names and part.joints else chain
+
+
+def _times(points: torch.Tensor | None, ratio: float) -> torch.Tensor | None:
+    """Group-frame points (or box corners) of a group scaled by ``ratio`` about its frame; None stays None."""
+    return None if points is None else points * ratio
 
 
 def _every_kth(points: torch.Tensor | None, most: int) -> torch.Tensor | None:

@@ -1,19 +1,29 @@
 """The pose of a person from 3D keypoints: root pose and joint angles of the default human (or any body with the
-landmarks' links) by batched Levenberg-Marquardt on the closed-form point Jacobians of its kinematics.
+landmarks' links) by batched Levenberg-Marquardt on the closed-form point Jacobians of its kinematics, and the
+person's size (``size``) from the first frames.
 
 Per frame it minimises, over the root pose (R, t) and the joint angles q within their limits,
 
-    sum_k  c_k rho(|| R p_k(q) + t - y_k ||)  +  w_posture || q - q_rest ||^2  +  w_smooth || x - x_previous ||^2
+    sum_k  c_k rho(|| R p_k(q) + t - y_k ||)  +  w_posture || q - q_rest ||^2  +  w_smooth sum_i rho_s(|x_i - x_i'|)
 
 with y_k the observed keypoints (metres) and c_k their confidences, p_k the landmark of keypoint k in the body
 frame, rho a Huber loss (a mislabelled keypoint pulls linearly, not quadratically), the posture term holding the
-joints no keypoint sees, and the smoothing term (joints, root translation and rotation) tying a frame to the last
-one it was warm-started from. A frame with fewer than ``min_keypoints`` confident keypoints is reported, not guessed.
+joints no keypoint sees, and the smoothing term tying each coordinate x_i of a frame (joints, root translation and
+rotation) to the last frame's x_i', which it was warm-started from: quadratic within ``smoothing_huber`` (a
+tracker's jitter), linear beyond (a fast motion is not held back). A frame with fewer than ``min_keypoints``
+confident keypoints is reported, not guessed.
+
+A tracked frame is iterated until it converges (its step or its cost's fall below a tolerance) within a time
+budget, or, with ``converge`` off, a fixed number of times (one, the fitter's first default, lags a hand moving
+at several metres a second: docs/body-size.md). People are taller or shorter than the default human: the fit
+estimates one factor for the whole body (or one per segment) from the first frames, jointly with their poses
+(``size.fit_size``), and poses that body from then on.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,97 +33,64 @@ import torch
 from redsdf.atomic import atomic_path
 from redsdf.errors import InputError
 from redsdf.geometry.articulated import ArticulatedBody
-from redsdf.perception.keypoints import LANDMARKS, Keypoints, landmarks_for
+from redsdf.perception.keypoints import Keypoints, landmarks_for
+from redsdf.perception.points import (BodyPoints, _align, _expand, _huber, _huber_weight, _pose, _rodrigues,  # noqa: F401
+                                      _skew, _vee, apply_step, pose_error)
+from redsdf.perception.size import HUMAN_SEGMENTS, BodySize, SizeFitConfig, fit_size
 
 # Landmarks that move with the trunk alone: the first guess of the root pose aligns these.
 TRUNK = ("pelvis", "left_hip", "right_hip", "left_shoulder", "right_shoulder", "spine_navel", "spine_chest", "neck",
          "left_clavicle", "right_clavicle")
+SIZES = ("fixed", "scale", "segments")
 
 
 @dataclass
 class KeypointFitConfig:
-    """How keypoints become a pose; lengths in metres, angles in radians."""
+    """How keypoints become a pose; lengths in metres, angles in radians, times in seconds."""
 
     min_keypoints: int = 6  # confident keypoints a frame needs (the root alone has 6 unknowns)
     min_confidence: float = 0.3  # a keypoint below this confidence is not used
     iterations: int = 60  # from a cold start (the first frame, or after a gap)
-    warm_iterations: int = 1  # from the last frame's solution: as good as 4 when tracking at 30 Hz (README)
+    converge: bool = True  # a tracked frame iterates until its step is shorter than ``tolerance`` or its cost
+    # falls by less than ``cost_tolerance`` of itself, within ``frame_budget_s`` and ``max_warm_iterations``;
+    # False: exactly ``warm_iterations`` (the fitter's first behaviour, one iteration: it lags fast motion)
+    warm_iterations: int = 1  # with converge False: iterations of every tracked frame
+    max_warm_iterations: int = 20  # with converge: at most this many
+    frame_budget_s: float = 0.025  # with converge: no new iteration starts after this long on a frame (a
+    # tracker at 30 Hz leaves 33 ms; an iteration of the 36-joint human takes 1 to 2 ms on one core here)
     tolerance: float = 1e-4  # stop when no problem's step is longer (radians and metres)
+    cost_tolerance: float = 1e-3  # with converge: stop when an accepted step lowers the cost by less than this
+    # share of it
     huber: float = 0.05  # metres: residuals beyond this pull linearly
     posture_weight: float = 1e-3  # per rad^2, against the keypoints' m^2: a weak pull to the rest pose
-    smoothing: float = 0.1  # per rad^2 (and per m^2 for the root's translation) towards the previous frame
+    smoothing: float = 0.3  # per rad^2 (and per m^2 for the root's translation) towards the previous frame...
+    smoothing_huber: float = 0.01  # ...up to this many radians (metres), linearly beyond: a tracker's jitter is
+    # held back, a hand moving at 5 m/s is not (its joints turn 0.2 rad a frame at 30 Hz). The fitter's first
+    # smoothing (0.1, quadratic throughout) held such a hand 2 to 8 cm behind even when converged
     restart_after_s: float = 0.5  # a frame this long after the last solved one starts cold
+    size: str = "scale"  # "fixed": the body as given; "scale": one factor for the whole body, estimated from the
+    # first ``size_frames`` frames; "segments": one per segment (``segments``), around that factor
+    size_frames: int = 10  # frames the size is estimated from: once from the first frame, again once this many
+    # have been solved, then kept until ``reset``
+    segments: tuple[tuple[str, tuple[str, ...]], ...] = HUMAN_SEGMENTS  # with size "segments": (name, group frames)
+    segment_prior: float = 1e-2  # per ratio^2: the pull of each segment's ratio towards the whole body's factor
 
     def __post_init__(self) -> None:
-        if self.min_keypoints < 3 or self.iterations < 1 or self.warm_iterations < 1:
+        if self.min_keypoints < 3 or self.iterations < 1 or self.warm_iterations < 1 or self.max_warm_iterations < 1:
             raise ValueError("need min_keypoints >= 3 and at least one iteration")
-        if min(self.huber, self.posture_weight, self.smoothing) < 0:
-            raise ValueError("huber, posture_weight and smoothing must not be negative")
-
-
-class BodyPoints:
-    """Points fixed to a body's links, posed: world positions (B, K, 3) and their Jacobians in (t, rotation, q).
-
-    ``links`` (K,) names the link of each point and ``offsets`` (K, 3) places it in that link's frame, metres.
-    """
-
-    def __init__(self, body: ArticulatedBody, links: list[str], offsets: np.ndarray):
-        missing = [link for link in links if link not in body.chain.link_index]
-        if missing:
-            raise InputError(f"body '{body.name}' has no link '{missing[0]}'")
-        self.body = body
-        self._links = np.array([body.chain.link_index[link] for link in links])
-        self._offsets = torch.as_tensor(np.asarray(offsets, dtype=np.float64).reshape(-1, 3))
-        self._base = torch.from_numpy(body.base[:3, :3].astype(np.float64))
+        if min(self.huber, self.posture_weight, self.smoothing, self.segment_prior) < 0:
+            raise ValueError("huber, posture_weight, smoothing and segment_prior must not be negative")
+        if self.size not in SIZES:
+            raise ValueError(f"size must be one of {', '.join(SIZES)}, got '{self.size}'")
+        if self.size_frames < 1 or self.frame_budget_s <= 0:
+            raise ValueError(f"need size_frames >= 1 and frame_budget_s > 0, got {self.size_frames} and "
+                             f"{self.frame_budget_s}")
 
     @classmethod
-    def landmarks(cls, body: ArticulatedBody, names: list[str]) -> "BodyPoints":
-        """The named landmarks (``keypoints.LANDMARKS``)."""
-        points = cls(body, [LANDMARKS[m][0] for m in names], np.stack([LANDMARKS[m][1] for m in names]))
-        points.names = list(names)
-        return points
-
-    @classmethod
-    def surface(cls, body: ArticulatedBody, per_link: int = 64, seed: int = 0) -> "BodyPoints":
-        """``per_link`` points spread over each link's surface: what a pose error is measured on."""
-        import trimesh
-
-        links, offsets = [], []
-        for k, (name, link) in enumerate(zip(body.link_names, body.links)):
-            samples, _ = trimesh.sample.sample_surface(link.as_mesh(), per_link, seed=seed + k)
-            links += [name] * len(samples)
-            offsets.append(samples)
-        return cls(body, links, np.concatenate(offsets))
-
-    def body_frame(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Positions (B, K, 3) in the body frame and d/dq (B, K, 3, dof) for q (B, dof) radians."""
-        positions, jacobians = self.body.chain.point_jacobians(q, self._links, self._offsets)
-        return positions @ self._base.T, torch.einsum("ij,bkjd->bkid", self._base, jacobians)
-
-    def at(self, q: np.ndarray, root: np.ndarray) -> np.ndarray:
-        """World positions (B, K, 3) metres at q (B, J) and root poses (B, 4, 4), numpy in and out."""
-        q = torch.as_tensor(np.asarray(q, dtype=np.float64)).reshape(-1, self.body.dof)
-        root = torch.as_tensor(np.asarray(root, dtype=np.float64)).reshape(-1, 4, 4)
-        return self.world(q, root[:, :3, :3], root[:, :3, 3], jacobian=False).numpy()
-
-    def world(self, q: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, jacobian: bool = True):
-        """World positions (B, K, 3) for q (B, dof) and root poses (B, 3, 3), (B, 3); with ``jacobian`` also
-        d/d(translation, rotation vector of a world-frame turn, q), (B, K, 3, 6 + dof)."""
-        local, dq = self.body_frame(q)
-        turned = torch.einsum("bij,bkj->bki", rotation, local)
-        positions = turned + translation[:, None]
-        if not jacobian:
-            return positions
-        eye = torch.eye(3, dtype=q.dtype).expand(*turned.shape[:2], 3, 3)
-        return positions, torch.cat([eye, -_skew(turned), torch.einsum("bij,bkjd->bkid", rotation, dq)], dim=3)
-
-
-def pose_error(body: ArticulatedBody, q: np.ndarray, root: np.ndarray, q_true: np.ndarray, root_true: np.ndarray,
-               points: BodyPoints | None = None) -> np.ndarray:
-    """(B,) metres: the mean distance between the body's surface points (``BodyPoints.surface``) at two poses,
-    q (B, J) radians with root poses (B, 4, 4) against the true ones."""
-    points = points or BodyPoints.surface(body)
-    return np.linalg.norm(points.at(q, root) - points.at(q_true, root_true), axis=2).mean(axis=1)
+    def original(cls, **overrides) -> "KeypointFitConfig":
+        """The fitter as first shipped: one iteration a tracked frame, quadratic smoothing of 0.1 towards the last
+        frame, and the body's size as given."""
+        return cls(**{"converge": False, "smoothing": 0.1, "smoothing_huber": 0.0, "size": "fixed", **overrides})
 
 
 @dataclass
@@ -172,24 +149,39 @@ class KeypointFitter:
 
     ``fit(positions, confidence)`` solves a batch of independent frames; ``update(positions, confidence, time_s)``
     solves the next frame of a stream, warm-started and smoothed from the last; ``track(keypoints)`` runs a whole
-    recording through ``update``.
+    recording through ``update``. Unless ``config.size`` is "fixed", the first frames seen (a stream's or a
+    batch's) also give the person's size (``size``), which then holds until ``reset``.
     """
 
     def __init__(self, body: ArticulatedBody, names, format: str | None = None,
                  config: KeypointFitConfig | None = None, limits: np.ndarray | None = None):
         self.body, self.config = body, config or KeypointFitConfig()
         self.names = tuple(names)
-        self.landmarks = BodyPoints.landmarks(body, landmarks_for(self.names, format))
+        self._unit = BodyPoints.landmarks(body, landmarks_for(self.names, format))  # the body as given
         limits = body.limits if limits is None else np.asarray(limits, dtype=np.float64)
         self.lower, self.upper = (torch.from_numpy(limits[:, k].astype(np.float64)) for k in (0, 1))
         self.rest = torch.from_numpy(np.clip(body.default_q, limits[:, 0], limits[:, 1]).astype(np.float64))
-        self._trunk = np.array([m in TRUNK for m in self.landmarks.names])
+        self._trunk = np.array([m in TRUNK for m in self._unit.names])
+        self._sizes = [] if self.config.size == "fixed" else [BodySize(body)]
+        if self.config.size == "segments":
+            self._sizes.append(BodySize(body, self.config.segments))
         self.reset()
 
     def reset(self) -> None:
-        """Forget the stream: the next ``update`` starts cold."""
+        """Forget the stream (the next ``update`` starts cold) and the person's size."""
         self._last: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
         self._last_time = -np.inf
+        self.landmarks = self._unit
+        self._scale, self._segments = 1.0, {}
+        self._sizing: list[tuple[torch.Tensor, torch.Tensor, tuple]] = []  # frames the size is estimated from
+        self._sized = not self._sizes  # True once the size is kept
+
+    @property
+    def size(self) -> tuple[float, dict[str, float]]:
+        """The person's size relative to the body given: one factor and, with size "segments", each group frame's
+        ratio on top of it; ``body.scaled(*size)`` and ``field.scaled(*size)`` are the person and their field.
+        (1, {}) with size "fixed" or before the first frame."""
+        return self._scale, dict(self._segments)
 
     # --- one stream ----------------------------------------------------------------------------------------------
 
@@ -203,9 +195,19 @@ class KeypointFitter:
         if used < c.min_keypoints:
             return f"{used} confident keypoints, fewer than {c.min_keypoints}"
         warm = self._last is not None and time_s - self._last_time <= c.restart_after_s
-        start = self._last if warm else None
-        q, rotation, translation, residual = self._solve(y, weights, start,
-                                                         c.warm_iterations if warm else c.iterations)
+        if warm:
+            solution = self._solve(y, weights, self._last, self._last, c.max_warm_iterations if c.converge
+                                   else c.warm_iterations, converge=c.converge)
+        else:
+            solution = self._solve(y, weights, None, None, c.iterations)
+        if not self._sized:
+            self._sizing.append((y, weights, solution[:3]))
+            if len(self._sizing) in (1, c.size_frames):  # a first guess from one frame, then from all
+                ys, ws, starts = zip(*self._sizing)
+                solved = self._estimate_size(torch.cat(ys), torch.cat(ws), [torch.cat(p) for p in zip(*starts)])
+                solution = (*(t[-1:] for t in solved[:3]), solved[3][-1:])
+                self._sized = len(self._sizing) == c.size_frames
+        q, rotation, translation, residual = solution
         self._last, self._last_time = (q, rotation, translation), time_s
         return q[0].numpy().copy(), _pose(rotation[0], translation[0]), residual[0]
 
@@ -229,17 +231,49 @@ class KeypointFitter:
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Independent frames from cold starts: positions (B, K, 3) metres, confidence (B, K) (default 1).
         Returns q (B, J), root poses (B, 4, 4) and residuals (B, K) metres (NaN where a keypoint was not used);
-        InputError if a frame has too few confident keypoints."""
+        InputError if a frame has too few confident keypoints. Without a size yet (and size not "fixed"), the
+        first ``size_frames`` frames give it first."""
+        c = self.config
         positions = np.asarray(positions, dtype=np.float64)
         confidence = np.ones(positions.shape[:2]) if confidence is None else np.asarray(confidence)
         y, weights = self._observations(positions, confidence)
         counts = (weights > 0).sum(dim=1)
-        if (counts < self.config.min_keypoints).any():
+        if (counts < c.min_keypoints).any():
             k = int(torch.argmin(counts))
-            raise InputError(f"frame {k} has {int(counts[k])} confident keypoints, fewer than "
-                             f"{self.config.min_keypoints}")
-        q, rotation, translation, residual = self._solve(y, weights, None, self.config.iterations)
+            raise InputError(f"frame {k} has {int(counts[k])} confident keypoints, fewer than {c.min_keypoints}")
+        q, rotation, translation, residual = self._solve(y, weights, None, None, c.iterations)
+        if not self._sized:
+            first = slice(0, c.size_frames)
+            self._estimate_size(y[first], weights[first], [q[first], rotation[first], translation[first]])
+            self._sized = True
+            q, rotation, translation, residual = self._solve(y, weights, (q, rotation, translation), None,
+                                                             c.iterations)
         return q.numpy(), np.stack([_pose(r, t) for r, t in zip(rotation, translation)]), residual
+
+    # --- the size ------------------------------------------------------------------------------------------------
+
+    def _estimate_size(self, y: torch.Tensor, weights: torch.Tensor, start: list[torch.Tensor]):
+        """The person's size from frames y (N, K, 3), weights (N, K), their poses ``start`` (q, rotations,
+        translations) at the present size, jointly with the poses: one factor, then (size "segments") one ratio
+        per segment pulled towards it. Poses ``landmarks`` at it; returns the frames' q, rotations, translations
+        and residuals."""
+        c = self.config
+        whole, *parts = self._sizes
+        # The whole body's factor is free (a prior of 1e-8 per ratio^2 only keeps the problem regular); each
+        # segment is pulled towards it
+        fit = SizeFitConfig(huber=c.huber, posture_weight=1e-5, prior_weight=1e-8)
+        theta, *solved = fit_size(self._unit, whole, y, weights, tuple(start), np.array([self._scale]), self.rest,
+                                  self.lower, self.upper, fit)
+        self._scale, self._segments = float(theta[0]), {}
+        points = self._unit.rescaled(whole.link_ratios(theta))
+        if parts:
+            fit = SizeFitConfig(huber=c.huber, posture_weight=c.posture_weight, prior_weight=c.segment_prior)
+            ratios, *solved = fit_size(points, parts[0], y, weights, tuple(solved[:3]), np.ones(parts[0].count),
+                                       self.rest, self.lower, self.upper, fit)
+            self._segments = parts[0].segments(ratios)
+            points = points.rescaled(parts[0].link_ratios(ratios))
+        self.landmarks = points
+        return solved
 
     # --- the solver ----------------------------------------------------------------------------------------------
 
@@ -254,24 +288,26 @@ class KeypointFitter:
     def _initial(self, y: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Rest pose, the root aligning its trunk landmarks (or every landmark seen) with the keypoints."""
         q = self.rest.expand(len(y), -1).clone()
-        local, _ = self.landmarks.body_frame(q)
+        local = self.landmarks.local(q)
         trunk = torch.from_numpy(self._trunk)[None] & (weights > 0)
         use = torch.where((trunk.sum(dim=1, keepdim=True) >= 3), trunk, weights > 0).double()
         rotation, translation = _align(local, y, use)
         return q, rotation, translation
 
-    def _solve(self, y, weights, start, iterations):
-        """Levenberg-Marquardt from ``start`` (q, rotation, translation of the previous frame, which the smoothing
-        then pulls towards) or, with None, from the rest pose aligned to the trunk: q (B, J), rotations
-        (B, 3, 3), translations (B, 3) and the residuals (B, K) metres, NaN where a keypoint was not used."""
+    def _solve(self, y, weights, start, previous, iterations: int, converge: bool = False):
+        """Levenberg-Marquardt from ``start`` (q, rotation, translation) or, with None, from the rest pose aligned
+        to the trunk, smoothed towards ``previous`` (the last frame's solution; None: no smoothing). With
+        ``converge`` it stops early once the cost falls by less than ``cost_tolerance`` of itself, and starts no
+        iteration after ``frame_budget_s``; always once no step is longer than ``tolerance``. Returns q (B, J),
+        rotations (B, 3, 3), translations (B, 3) and the residuals (B, K) metres, NaN where a keypoint was not
+        used."""
         c = self.config
+        deadline = time.perf_counter() + c.frame_budget_s if converge else np.inf
         q, rotation, translation = self._initial(y, weights) if start is None else (t.clone() for t in start)
-        previous = None if start is None else (q.clone(), rotation.clone(), translation.clone())
         count, dof = q.shape
-        prior = torch.zeros(count, 6 + dof, dtype=torch.float64)
-        prior[:, 6:] = c.posture_weight
-        if previous is not None:
-            prior += c.smoothing
+        posture = torch.zeros(count, 6 + dof, dtype=torch.float64)
+        posture[:, 6:] = c.posture_weight
+        away = torch.cat([torch.zeros(count, 6, dtype=torch.float64), q - self.rest], dim=1)
         damping = torch.full((count, 1), 1e-3, dtype=torch.float64)
         state = self._evaluate(y, weights, q, rotation, translation, previous)
         for _ in range(iterations):
@@ -279,12 +315,17 @@ class KeypointFitter:
             robust = weights * _huber_weight(error.norm(dim=2), c.huber)
             J = jacobian.reshape(count, -1, 6 + dof)
             w = robust.repeat_interleave(3, dim=1)
+            away[:, 6:] = q - self.rest
+            prior, pull = posture, posture * away
+            if previous is not None:  # towards the previous frame, each coordinate by its Huber weight
+                deviation = self._deviation(q, rotation, translation, previous)
+                smoothing = c.smoothing * _huber_weight(deviation.abs(), c.smoothing_huber)
+                prior, pull = prior + smoothing, pull + smoothing * deviation
             H = torch.einsum("bni,bn,bnj->bij", J, w, J) + torch.diag_embed(prior)
-            g = torch.einsum("bni,bn,bn->bi", J, w, error.reshape(count, -1))
-            g = g + prior * self._deviation(q, rotation, translation, previous)
+            g = torch.einsum("bni,bn,bn->bi", J, w, error.reshape(count, -1)) + pull
             scaled = damping[:, :, None] * torch.diag_embed(H.diagonal(dim1=1, dim2=2) + 1e-9)
             step = -torch.linalg.solve(H + scaled, g)
-            trial = self._apply(q, rotation, translation, step)
+            trial = apply_step(q, rotation, translation, step, self.lower, self.upper)
             trial_state = self._evaluate(y, weights, *trial, previous)
             better = trial_state[3] <= cost  # Levenberg-Marquardt: keep a step that lowers the cost, else damp more
             q, rotation, translation = (torch.where(_expand(better, a), a, b) for a, b in
@@ -293,24 +334,17 @@ class KeypointFitter:
             damping = torch.where(better[:, None], damping * 0.3, damping * 10).clamp(1e-7, 1e7)
             if float(step.abs().max()) < c.tolerance:
                 break
+            if converge and (bool((better & (cost - state[3] <= c.cost_tolerance * cost)).all())
+                             or time.perf_counter() > deadline):
+                break
         residual = torch.where(weights > 0, state[2].norm(dim=2), torch.nan).numpy()
         return q, rotation, translation, residual
 
-    def _apply(self, q, rotation, translation, step):
-        turned = _rodrigues(step[:, 3:6]) @ rotation
-        return (torch.minimum(torch.maximum(q + step[:, 6:], self.lower), self.upper), turned,
-                translation + step[:, :3])
-
     def _deviation(self, q, rotation, translation, previous) -> torch.Tensor:
-        """(B, 6 + dof): how far the estimate lies from the previous frame's (root and q) and, for q, from rest,
-        in the units of the prior's weights."""
-        if previous is None:
-            return torch.cat([torch.zeros(len(q), 6, dtype=q.dtype), q - self.rest], dim=1)
-        c = self.config
+        """(B, 6 + dof): how far the estimate lies from the previous frame's pose: root translation (metres),
+        root turn (radians) and q."""
         q_prev, r_prev, t_prev = previous
-        total = c.smoothing + c.posture_weight
-        blended = (c.smoothing * (q - q_prev) + c.posture_weight * (q - self.rest)) / total
-        return torch.cat([translation - t_prev, _vee(rotation @ r_prev.transpose(1, 2)), blended], dim=1)
+        return torch.cat([translation - t_prev, _vee(rotation @ r_prev.transpose(1, 2)), q - q_prev], dim=1)
 
     def _evaluate(self, y, weights, q, rotation, translation, previous):
         """Positions (B, K, 3), their Jacobian, the errors to the keypoints (B, K, 3) and the cost (B,)."""
@@ -320,72 +354,11 @@ class KeypointFitter:
         cost = (weights * _huber(error.norm(dim=2), c.huber)).sum(dim=1)
         cost = cost + c.posture_weight * ((q - self.rest) ** 2).sum(dim=1)
         if previous is not None:
-            q_prev, r_prev, t_prev = previous
-            cost = cost + c.smoothing * (((q - q_prev) ** 2).sum(dim=1) + ((translation - t_prev) ** 2).sum(dim=1)
-                                         + (_vee(rotation @ r_prev.transpose(1, 2)) ** 2).sum(dim=1))
+            deviation = self._deviation(q, rotation, translation, previous).abs()
+            cost = cost + c.smoothing * _huber(deviation, c.smoothing_huber).sum(dim=1)
         return positions, jacobian, error, cost
 
     def landmark_positions(self, q: np.ndarray, root: np.ndarray) -> np.ndarray:
-        """World positions (B, K, 3) of this fitter's keypoints on the body at q (B, J) and root poses (B, 4, 4):
-        what a perfect tracker would report."""
+        """World positions (B, K, 3) of this fitter's keypoints on the body (at its estimated size) at q (B, J)
+        and root poses (B, 4, 4): what a perfect tracker would report."""
         return self.landmarks.at(q, root)
-
-
-def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """A (B,) mask shaped to broadcast against ``like`` (B, ...)."""
-    return mask.reshape(-1, *([1] * (like.dim() - 1)))
-
-
-def _huber(distance: torch.Tensor, delta: float) -> torch.Tensor:
-    """rho(r): r^2 within delta, 2 delta r - delta^2 beyond (metres^2)."""
-    if delta <= 0:
-        return distance ** 2
-    return torch.where(distance <= delta, distance ** 2, 2 * delta * distance - delta ** 2)
-
-
-def _huber_weight(distance: torch.Tensor, delta: float) -> torch.Tensor:
-    """The iteratively reweighted least-squares weight of ``_huber``: 1 within delta, delta / r beyond."""
-    if delta <= 0:
-        return torch.ones_like(distance)
-    return torch.where(distance <= delta, torch.ones_like(distance), delta / distance.clamp(min=1e-12))
-
-
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    """[v]_x (..., 3, 3) for vectors (..., 3): [v]_x w = v x w."""
-    zero = torch.zeros_like(v[..., 0])
-    return torch.stack([torch.stack([zero, -v[..., 2], v[..., 1]], -1),
-                        torch.stack([v[..., 2], zero, -v[..., 0]], -1),
-                        torch.stack([-v[..., 1], v[..., 0], zero], -1)], -2)
-
-
-def _vee(m: torch.Tensor) -> torch.Tensor:
-    """The rotation vector of a small rotation (B, 3, 3), (B, 3): the axial part of (M - M^T) / 2."""
-    return 0.5 * torch.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], dim=1)
-
-
-def _rodrigues(w: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices (B, 3, 3) of rotation vectors (B, 3) radians."""
-    angle = w.norm(dim=1, keepdim=True).clamp(min=1e-12)
-    k = _skew(w / angle)
-    angle = angle[:, :, None]
-    return torch.eye(3, dtype=w.dtype) + torch.sin(angle) * k + (1 - torch.cos(angle)) * (k @ k)
-
-
-def _align(local: torch.Tensor, y: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The rigid motion (B, 3, 3), (B, 3) taking points local (B, K, 3) closest to y (B, K, 3) in the weighted
-    least-squares sense (Kabsch), weights (B, K)."""
-    total = weights.sum(dim=1, keepdim=True).clamp(min=1e-12)
-    mean_local = (weights[..., None] * local).sum(dim=1) / total
-    mean_y = (weights[..., None] * y).sum(dim=1) / total
-    covariance = torch.einsum("bk,bki,bkj->bij", weights, y - mean_y[:, None], local - mean_local[:, None])
-    u, _, vt = torch.linalg.svd(covariance)
-    sign = torch.sign(torch.linalg.det(u @ vt))
-    fix = torch.diag_embed(torch.stack([torch.ones_like(sign), torch.ones_like(sign), sign], dim=1))
-    rotation = u @ fix @ vt
-    return rotation, mean_y - torch.einsum("bij,bj->bi", rotation, mean_local)
-
-
-def _pose(rotation: torch.Tensor, translation: torch.Tensor) -> np.ndarray:
-    pose = np.eye(4)
-    pose[:3, :3], pose[:3, 3] = rotation.numpy(), translation.numpy()
-    return pose
