@@ -17,13 +17,15 @@ EPISODES_FILE = "episodes.jsonl"
 
 
 def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: str | os.PathLike,
-                 workers: int | None = None, ray_address: str | None = None, progress: bool = True) -> list[dict]:
+                 workers: int | None = None, ray_address: str | None = None, progress: bool = True,
+                 definitions: dict[str, dict] | None = None) -> list[dict]:
     """``episode(setup, method, seed, trace)`` for every method and seed not yet in out/episodes.jsonl.
 
     ``episode`` must be a module-level function, pure in its arguments (but for timings), returning a JSON-able
     record with "method" and "seed". Each finished episode is appended at once, so an interrupted run continues
     with the episodes it had not finished, repeating and losing none. A folder holding another set-up is refused.
-    The first seed's episodes keep their per-step trace (``trace=True``). Returns all records, in (seed, method)
+    The first seed's episodes keep their per-step trace (``trace=True``). ``definitions`` (method -> what it
+    resolves to) are kept too, and a method redefined since is refused. Returns all records, in (seed, method)
     order.
     """
     from tqdm.auto import tqdm
@@ -32,6 +34,8 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     out.mkdir(parents=True, exist_ok=True)
     methods = list(methods)
     check_setup(out, setup)
+    if definitions:
+        method_definitions(out, definitions)
     done = read_records(out / EPISODES_FILE)
     wanted = [(m, s) for s in seeds for m in methods]
     pending = [(setup, m, s, s == seeds[0]) for m, s in wanted if (m, s) not in done]
@@ -49,16 +53,56 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
 
 
 def check_setup(out: Path, setup: str) -> None:
-    """Keep the set-up (a JSON string) in out/setup.json; InputError if the folder holds another one."""
+    """Keep the set-up (a JSON string) in out/setup.json; InputError naming what differs if the folder holds
+    another one, so that episodes of different settings, models or code never mix in one table."""
     from redsdf.atomic import write_text
     from redsdf.errors import InputError
 
     path = out / "setup.json"
+    wanted = json.loads(setup)
     if path.exists():
-        if json.loads(path.read_text()) != json.loads(setup):
-            raise InputError(f"{out} holds episodes of another set-up (see {path}); use a new --out")
+        held = json.loads(path.read_text())
+        if held != wanted:
+            differ = sorted(k for k in set(held) | set(wanted) if held.get(k) != wanted.get(k))
+            raise InputError(f"{out} holds episodes of another set-up ({', '.join(differ)} differ; see {path}); "
+                             "use a new --out")
     else:
-        write_text(path, json.dumps(json.loads(setup), indent=1))
+        write_text(path, json.dumps(wanted, indent=1))
+
+
+def identity(models: dict[str, str]) -> dict:
+    """What an experiment's episodes depend on beyond its settings: the code (a hash of the package's source and
+    its version) and each named model's weights (``models``: role -> a shipped name or folder; "" for none)."""
+    import hashlib
+
+    import redsdf
+    from redsdf.model.checkpoint import resolve
+
+    source = Path(redsdf.__file__).parent
+    code = hashlib.sha256()
+    for path in sorted(source.rglob("*.py")):
+        code.update(str(path.relative_to(source)).encode() + b"\0" + path.read_bytes())
+    weights = {}
+    for role, name in sorted(models.items()):
+        files = sorted(resolve(name).glob("model.*")) if name else []
+        weights[role] = {"name": name, "sha256": hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()
+                         [:16] if files else None}
+    return {"code": {"version": redsdf.__version__, "source_sha256": code.hexdigest()[:16]}, "models": weights}
+
+
+def method_definitions(out: Path, definitions: dict[str, dict]) -> None:
+    """Keep each method's resolved definition (its distance model and repulsion) in out/methods.json; InputError
+    if a method already run there is now defined otherwise (a preset changed), so its episodes would mix."""
+    from redsdf.atomic import write_text
+    from redsdf.errors import InputError
+
+    path = out / "methods.json"
+    held = json.loads(path.read_text()) if path.exists() else {}
+    changed = sorted(m for m in definitions if m in held and held[m] != definitions[m])
+    if changed:
+        raise InputError(f"{out} holds episodes of {', '.join(changed)} defined otherwise (see {path}); "
+                         "use a new --out")
+    write_text(path, json.dumps({**held, **definitions}, indent=1, sort_keys=True))
 
 
 def read_records(path: Path) -> dict[tuple[str, int], dict]:

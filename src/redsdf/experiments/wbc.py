@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
-from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method
-from redsdf.experiments.runner import control_metrics, control_rows, markdown_table, mean_ci, plus_minus, run_episodes
+from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method, split_margin
+from redsdf.experiments.runner import (control_metrics, control_rows, identity, markdown_table, mean_ci, plus_minus,
+                                      run_episodes)
 
 
 @dataclass
@@ -56,8 +57,19 @@ def _controller(setup: str, method: str):
 
 
 def _setup(config: WholeBodyExperimentConfig) -> str:
+    """What every episode shares, as a JSON string: the task, the points, the model (and its weights' hash), the
+    threads and the code's version; not the methods or the number of episodes, so that a run can grow."""
     values = config.to_dict()
-    return json.dumps({k: values[k] for k in ("task", "poi", "model", "threads")}, sort_keys=True)
+    kept = {k: values[k] for k in ("task", "poi", "model", "threads")}
+    model = config.model if isinstance(config.model, str) else ""
+    return json.dumps({**kept, "identity": identity({"model": model})}, sort_keys=True)
+
+
+def _definitions(methods) -> dict[str, dict]:
+    """Each method's distance model and repulsion (kappa m, v_bar m/s) as run, for the run folder."""
+    resolved = {m: parse_method(m) for m in methods}
+    return {m: {"distance": d, "repulsion": None if r is None else asdict(r), "conservative": split_margin(m)[1]}
+            for m, (d, r) in resolved.items()}
 
 
 def run_episode(setup: str, method: str, seed: int, trace: bool = False, observer=None) -> dict:
@@ -127,7 +139,8 @@ def run_experiment(config: WholeBodyExperimentConfig, out: str | os.PathLike, wo
     """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds (``run_episodes``).
     Returns the records of all episodes, in (seed, method) order."""
     seeds = list(range(config.seed, config.seed + config.episodes))
-    return run_episodes(run_episode, _setup(config), config.methods, seeds, out, workers, ray_address, progress)
+    return run_episodes(run_episode, _setup(config), config.methods, seeds, out, workers, ray_address, progress,
+                        definitions=_definitions(config.methods))
 
 
 def summarise(records: list[dict]) -> dict[str, dict]:

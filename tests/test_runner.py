@@ -1,0 +1,61 @@
+"""Experiment folders cannot mix: a resumed run with other settings, code, model weights or method definitions is
+refused, naming what differs; an interrupted run resumes with exactly the episodes it had not finished."""
+
+import json
+
+import pytest
+
+from redsdf.errors import InputError
+from redsdf.experiments.runner import EPISODES_FILE, check_setup, identity, method_definitions, run_episodes
+
+CALLS: list[tuple[str, int]] = []
+
+
+def _episode(setup: str, method: str, seed: int, trace: bool) -> dict:
+    """A known outcome: the seed times the set-up's factor."""
+    CALLS.append((method, seed))
+    return {"method": method, "seed": seed, "value": seed * json.loads(setup)["factor"], "traced": trace}
+
+
+def test_a_run_resumes_with_the_episodes_it_lacks_and_keeps_their_order(tmp_path):
+    CALLS.clear()
+    setup = json.dumps({"factor": 3})
+    first = run_episodes(_episode, setup, ["a", "b"], [0, 1], tmp_path, workers=1, progress=False)
+    assert [(r["method"], r["seed"], r["value"]) for r in first] == [("a", 0, 0), ("b", 0, 0), ("a", 1, 3),
+                                                                    ("b", 1, 3)]
+    with open(tmp_path / EPISODES_FILE, "a") as log:
+        log.write('{"method": "a", "se')  # an episode cut short by an interrupt
+    CALLS.clear()
+    grown = run_episodes(_episode, setup, ["a", "b"], [0, 1, 2], tmp_path, workers=1, progress=False)
+    assert sorted(CALLS) == [("a", 2), ("b", 2)]
+    assert [r["value"] for r in grown] == [0, 0, 3, 3, 6, 6]
+    assert [r["traced"] for r in grown[:2]] == [True, True]  # the first seed keeps its trace
+
+
+def test_another_setup_is_refused_naming_what_differs(tmp_path):
+    check_setup(tmp_path, json.dumps({"task": {"drive": "position"}, "threads": 1}))
+    check_setup(tmp_path, json.dumps({"threads": 1, "task": {"drive": "position"}}))  # the same, reordered
+    with pytest.raises(InputError, match=r"\(task differ"):
+        check_setup(tmp_path, json.dumps({"task": {"drive": "velocity"}, "threads": 1}))
+
+
+def test_a_redefined_method_is_refused_and_a_new_one_is_kept(tmp_path):
+    method_definitions(tmp_path, {"redsdf-task": {"kappa": 0.12}})
+    method_definitions(tmp_path, {"redsdf-task": {"kappa": 0.12}, "none": {}})
+    assert set(json.loads((tmp_path / "methods.json").read_text())) == {"redsdf-task", "none"}
+    with pytest.raises(InputError, match="redsdf-task defined otherwise"):
+        method_definitions(tmp_path, {"redsdf-task": {"kappa": 0.10}})
+
+
+def test_identity_follows_the_weights_of_the_models(tmp_path):
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "model.json").write_text('{"format": "redsdf-checkpoint"}')
+    (model / "model.safetensors").write_bytes(b"weights")
+    before = identity({"self": str(model), "none": ""})
+    assert before == identity({"self": str(model), "none": ""})
+    assert before["models"]["none"]["sha256"] is None and len(before["code"]["source_sha256"]) == 16
+    (model / "model.safetensors").write_bytes(b"other weights")
+    after = identity({"self": str(model), "none": ""})
+    assert after["models"]["self"]["sha256"] != before["models"]["self"]["sha256"]
+    assert after["code"] == before["code"]
