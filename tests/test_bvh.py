@@ -13,7 +13,7 @@ from conftest import assert_close
 from redsdf.cli import main
 from redsdf.errors import InputError
 from redsdf.geometry.articulated import load_articulated
-from redsdf.motion.bvh import _bvhio, bone_tips, read_bvh, resampled_frames, write_bvh
+from redsdf.motion.bvh import bone_tips, load_bvhio, read_bvh, resampled_frames, write_bvh
 from redsdf.motion.clip import Clip, read_clip
 from redsdf.motion.retarget import RetargetConfig, import_bvh
 
@@ -109,7 +109,7 @@ def human():
     return load_articulated("human")
 
 
-bvhio = _bvhio()
+bvhio = load_bvhio()
 
 
 def _source_bones(path, bones: dict[str, tuple[str, str]]) -> dict[str, np.ndarray]:
@@ -283,8 +283,8 @@ def test_joint_map_file_for_other_names(tmp_path, human):
     out = tmp_path / "clips"
     assert main(["clips", "--bvh", str(tmp_path / "other.bvh"), "--out", str(out), "--joint-map",
                  str(tmp_path / "map.json")]) == 0
-    record = json.loads((out / "bvh-import.json").read_text())
-    assert record["clips"]["other.npz"]["joint_map"] == "given"
+    record = json.loads((out / "bvh-import.json").read_text())["clips"]["other.npz"]
+    assert record["joint_map"] == roles and record["config"]["place"] == "recorded"
     (tmp_path / "bad.json").write_text(json.dumps({**roles, "Tail": "tail"}))
     assert main(["clips", "--bvh", str(tmp_path / "other.bvh"), "--out", str(out), "--joint-map",
                  str(tmp_path / "bad.json")]) == 2

@@ -88,7 +88,7 @@ class Recording:
         return Recording(self.names, self.parents, self.offsets, self.tips, rotations, translations, fps)
 
 
-def _bvhio():
+def load_bvhio():
     """The bvhio module, imported without PyGLM's notice that bvhio imports it by its old name."""
     import warnings
 
@@ -110,7 +110,7 @@ def resampled_frames(frames: int, source_fps: float, fps: float) -> int:
 def read_bvh(path: str | os.PathLike) -> Recording:
     """The BVH file ``path`` as a Recording; InputError naming the problem for a missing, empty, truncated or
     malformed file."""
-    bvhio = _bvhio()
+    bvhio = load_bvhio()
     path = Path(path)
     _check_bvh_text(path)
     try:
@@ -136,8 +136,10 @@ def read_bvh(path: str | os.PathLike) -> Recording:
         raise InputError(f"{path} holds NaN or infinite values")
     if not container.FrameTime > 0:
         raise InputError(f"{path} has frame time {container.FrameTime}; it must be positive")
-    return Recording(tuple(j.Name for j in layout), parents, offsets, tips, rotations, translations,
-                     1.0 / container.FrameTime)
+    fps = 1.0 / container.FrameTime
+    if abs(fps - round(fps)) < 1e-4 * fps:  # 0.033333 s, a frame time written with few digits, is 30 Hz
+        fps = float(round(fps))
+    return Recording(tuple(j.Name for j in layout), parents, offsets, tips, rotations, translations, fps)
 
 
 def _check_bvh_text(path: Path) -> None:
@@ -299,7 +301,7 @@ def export_skeleton(body) -> list[ExportJoint]:
 def write_bvh(clip: Clip, path: str | os.PathLike, body=None) -> Path:
     """Write ``clip`` of the default human (or ``body``) to ``path`` as BVH of its own skeleton, atomically: y up,
     the person facing +x at zero yaw, metres, the clip's frame rate."""
-    bvhio = _bvhio()
+    bvhio = load_bvhio()
     from pyglm import glm
     from SpatialTransform import Pose
 

@@ -111,9 +111,18 @@ def import_bvh_files(source: str | os.PathLike, out: str | os.PathLike, config: 
     for file in files:
         clip, report = import_bvh(file, config, joint_map, body)
         done.append((write_clip(clip, out / f"{file.stem}.npz"), report))
-    record = {"config": {k: v for k, v in asdict(config).items() if k != "scene"}, "joint_map": joint_map,
-              "clips": {path.name: {"bvh": str(file), **report.to_dict()} for file, (path, report) in zip(files, done)}}
-    write_text(out / "bvh-import.json", json.dumps(record, indent=1))
+    settings = {k: v for k, v in asdict(config).items() if k != "scene"}
+    record_path = out / "bvh-import.json"  # one entry per clip, kept across imports into the same folder
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, ValueError):
+        record = {}
+    clips = record.get("clips", {}) if isinstance(record, dict) else {}
+    for file, (path, report) in zip(files, done):
+        clips[path.name] = {"bvh": str(file), "config": settings, **report.to_dict()}
+        if joint_map is not None:  # the roles given rather than the built-in map's name
+            clips[path.name]["joint_map"] = joint_map
+    write_text(record_path, json.dumps({"clips": clips}, indent=1))
     return done
 
 

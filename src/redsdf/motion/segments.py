@@ -117,6 +117,30 @@ def _two_swings(a1: np.ndarray, a2: np.ndarray, v: np.ndarray, t: np.ndarray) ->
     return out
 
 
+def _pitch_and_roll(pitch: np.ndarray, roll: np.ndarray, v: np.ndarray, t: np.ndarray, roll_limits: tuple,
+                    preferred: np.ndarray | None = None) -> np.ndarray:
+    """(T, 2) the ankle's angles (pitch, then roll nearly about the bone v) that best point v at t (T, 3): of the
+    rolls of both exact solutions (and ``preferred``, the recorded one), each within ``roll_limits``, the one
+    whose best pitch points the bone nearest (then nearest ``preferred``). The roll is solved within its
+    limits: it stands in for the turn about the shin the body's ankle lacks, not for a recorded joint value."""
+    rolls = [_two_swings(pitch, roll, v, t)[:, b, 1] for b in range(2)]
+    rolls += [] if preferred is None else [preferred]
+    best, best_cost = None, np.full(len(t), np.inf)
+    for candidate in rolls:
+        candidate = np.clip(np.angle(np.exp(1j * candidate)), *roll_limits)
+        rolled = _turns(roll, candidate) @ v
+        swing = _about(pitch, rolled, t)
+        pointed = np.einsum("tab,tb->ta", _turns(pitch, swing), rolled)
+        cost = np.arccos(np.clip(np.sum(pointed * t, axis=1), -1.0, 1.0))
+        if preferred is not None:
+            cost = cost + 1e-3 * np.abs(np.angle(np.exp(1j * (candidate - preferred))))
+        better = cost < best_cost
+        pair = np.stack([swing, candidate], axis=1)
+        best = pair if best is None else np.where(better[:, None], pair, best)
+        best_cost = np.minimum(cost, best_cost)
+    return best
+
+
 def _euler(axes: np.ndarray, local: np.ndarray) -> np.ndarray:
     """(T, 2, 3) both solutions of local (T, 3, 3) = Rot(a1, x1) Rot(a2, x2) Rot(a3, x3) for signed coordinate
     axes ``axes`` (3, 3): scipy's intrinsic Euler angles and their twin (x1 + pi, pi - x2, x3 + pi)."""
@@ -283,12 +307,10 @@ class SegmentSolver:
             bend = _about(knee, shin_bone, np.einsum("tba,tb->ta", thigh, shin_target))
             bend = np.clip(bend, *limit[shin.joints[0]])
             lower = thigh @ _turns(knee, bend)
-            swings = _two_swings(pitch, roll, foot_bone, np.einsum("tba,tb->ta", lower, foot_target))
-            foot_error = np.full(len(target), np.inf)
-            for b in range(2):
-                x = [np.clip(swings[:, b, k], *limit[foot.joints[k]]) for k in range(2)]
-                pointed = lower @ _turns(pitch, x[0]) @ _turns(roll, x[1]) @ foot_bone
-                foot_error = np.minimum(foot_error, angle(pointed, foot_target))
+            x = _pitch_and_roll(pitch, roll, foot_bone, np.einsum("tba,tb->ta", lower, foot_target),
+                                limit[foot.joints[1]])
+            pointed = lower @ _turns(pitch, np.clip(x[:, 0], *limit[foot.joints[0]])) @ _turns(roll, x[:, 1])
+            foot_error = angle(pointed @ foot_bone, foot_target)
             return shin_weight * angle(lower @ shin_bone, shin_target) ** 2 + foot_weight * foot_error ** 2
 
         step = np.radians(5.0)
@@ -319,12 +341,12 @@ class SegmentSolver:
             frame = parent @ _turns(axes[0], swing)
             wanted = np.einsum("tba,tb->ta", frame, goal @ axes[0])
             return np.stack([swing, _about(axes[1], axes[0], wanted)], axis=1)[:, None]
-        swings = _two_swings(axes[0], axes[1], bone, local_target)  # both point the bone as near as can be
-        if goal is None or abs(axes[1] @ bone) < 0.5:
-            return swings
-        # the second axis rolls (nearly) about the bone, as the elbow's and the ankle's: of the two, the solution
-        # whose roll is nearer the goal's Euler angle about the two axes and their normal
+        if goal is None or abs(axes[1] @ bone) < 0.5:  # two swings across the bone (lumbar spine, wrist)
+            return _two_swings(axes[0], axes[1], bone, local_target)
+        # the second axis rolls nearly about the bone (the ankle): the recorded roll, the goal's Euler angle about
+        # the two axes and their normal, where it points the bone as well as the exact ones
         third = np.cross(axes[0], axes[1])
         roll = _euler(np.stack([axes[0], axes[1], third]), np.transpose(parent, (0, 2, 1)) @ goal)[:, 0, 1]
-        gap = np.abs(np.angle(np.exp(1j * (swings[:, :, 1] - roll[:, None]))))
-        return np.take_along_axis(swings, np.argmin(gap, axis=1)[:, None, None], axis=1)
+        column = self.column[segment.joints[1]]
+        limits = (self.body.chain.lower[column], self.body.chain.upper[column])
+        return _pitch_and_roll(axes[0], axes[1], bone, local_target, limits, roll)[:, None]
