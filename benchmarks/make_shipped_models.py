@@ -9,7 +9,10 @@
     redsdf data human --clips OUT/clips --configs 2000 --points 3000 --out OUT/data
     python benchmarks/make_shipped_models.py train human OUT --from-data --minutes 30 --held-out-clips HELD_OUT
     python benchmarks/make_shipped_models.py links human OUT_LINKS --from-data OUT --links human-urdf-links \
-        --held-out-clips HELD_OUT     # the per-link human's groups, asked within the clips' range
+        --held-out-clips HELD_OUT     # the per-link human's groups, asked within the clips' range (retired)
+    # the one shipped per-link human, human-links: human-urdf-links' groups with the URDF's limits, evaluated on
+    # 200 poses drawn within them (a per-link field answers there whatever limits its checkpoint records)
+    python benchmarks/make_shipped_models.py links human src/redsdf/pretrained/human-links --links human-urdf-links
     # per-link checkpoints made before the pruning bounds were kept: the same networks, re-saved with them
     python benchmarks/make_shipped_models.py bounds human src/redsdf/pretrained/human-urdf-links
     # then a second run of each from the first one's weights, data in OUT2/data (a link to OUT/data):
@@ -85,8 +88,9 @@ def main() -> None:
 
         model = redsdf.load(args.links).with_limits(body.limits)
         model.metadata["body"] = body.describe()
-        model.metadata["made_by"] = (f"the groups of {args.links} (unchanged), joint limits of the body in "
-                                     f"{args.from_data}/data")
+        limits = (f"the body in {args.from_data or args.out}/data" if args.from_data is not None
+                  else f"the preset '{args.body}' (range fraction {args.range_fraction:g})")
+        model.metadata["made_by"] = f"the groups of {args.links} (unchanged), joint limits of {limits}"
         model.save(args.out)
         model = redsdf.load(str(args.out))
     else:

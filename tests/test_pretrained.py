@@ -25,7 +25,7 @@ def test_shipped_model_matches_its_report(name):
     assert report["near"]["sign_accuracy"] > recorded["near"]["sign_accuracy"] - 0.05
 
 
-@pytest.mark.parametrize("name", ["tiago-self", "tiago-self-links", "human-urdf", "human-urdf-links"])
+@pytest.mark.parametrize("name", ["tiago-self", "tiago-self-links", "human-urdf", "human-links"])
 def test_shipped_articulated_model_matches_its_report(name):
     from redsdf.evaluation.evaluate import evaluate_configurations
     from redsdf.geometry.articulated import body_from_spec, sample_configurations
@@ -43,9 +43,10 @@ def test_shipped_articulated_model_matches_its_report(name):
     assert report["far"]["relative_error"] < 1.5 * recorded["far"]["relative_error"] + 1e-3
 
 
-@pytest.mark.parametrize("name", ["human-motion-links", "human-motion"])
+@pytest.mark.parametrize("name", ["human-links", "human-motion"])
 def test_shipped_motion_model_matches_its_report(name):
-    """The human over motion poses, on poses of a clip no model saw (seed 3000000), within its accepted range."""
+    """The human on motion poses, on poses of a clip no model saw (seed 3000000): within the single network's
+    accepted range, and anywhere within the URDF's for the per-link one (its report is over uniform poses)."""
     from redsdf.evaluation.evaluate import evaluate_configurations
     from redsdf.geometry.articulated import body_from_spec
     from redsdf.motion import PickPlaceConfig, PickPlaceGenerator, clip_poses

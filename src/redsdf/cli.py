@@ -632,7 +632,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "joints) instead of generating one per episode; episode k plays clip k mod their number")
     hr.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")
     hr.add_argument("--self-model", default="tiago-self-links", help="the TIAGo++ self-collision model")
-    hr.add_argument("--human-model", default="human-motion-links", help="the person's field of the redsdf methods")
+    hr.add_argument("--human-model", default=HriExperimentConfig.human_model, help="the person's field of the redsdf "
+                    "methods (a single network d(x, q) is answered by the per-link human outside its range)")
     hr.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
     hr.add_argument("--drive", choices=("position+velocity", "velocity"),
                     default=SharedWorkspaceConfig.drive, help="how pybullet's motors follow the command: position "
@@ -667,7 +668,8 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--no-outage", action="store_true", help="frames throughout")
     ho.add_argument("--keep-out", type=float, default=0.20, help="the person's level set (metres) no point of "
                     "interest enters before the final approach (Fig. 1: 20 cm)")
-    ho.add_argument("--human-model", default="human-motion-links", help="the person's field (a per-link model)")
+    ho.add_argument("--human-model", default="human-links", help="the person's field (a single network d(x, q) is "
+                    "answered by the per-link human outside its range)")
     ho.add_argument("--threads", type=int, default=1, help="torch threads (timings are reported for this many)")
     ho.add_argument("--no-pictures", action="store_true", help="only the summary and the trace")
     ho.add_argument("--quiet", action="store_true", help="no progress bar")

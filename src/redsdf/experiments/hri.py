@@ -24,10 +24,10 @@ import numpy as np
 from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
-from redsdf.experiments.methods import PoIConfig
+from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.runner import control_metrics, control_rows, markdown_table, mean_ci, plus_minus, run_episodes
-from redsdf.motion.clip import Clip, read_clip, read_clips
+from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
 # (kappa m, v_bar m/s) for the person, per distance model and preset. The authors' HRI code used (0.15, 1.5) for
@@ -64,7 +64,8 @@ class HriExperimentConfig:
     task: SharedWorkspaceConfig = field(default_factory=SharedWorkspaceConfig)
     poi: PoIConfig = field(default_factory=PoIConfig)  # the right arm's points (IV-B: 66 per arm)
     self_model: str = "tiago-self-links"  # body + left arm; the right arm's points query it directly
-    human_model: str = "human-motion-links"  # the person's field for the redsdf methods
+    human_model: str = PERSON_LINKS  # the person's field for the redsdf methods (any pose within the URDF's limits)
+    human_fallback: str = PERSON_LINKS  # answers where a single network d(x, q) as human_model ends its range
     clips: str | None = None  # a folder of the user's clips (episode k plays clip k mod their number), or None:
     # one generated pick-and-place clip per episode, of the episode's seed
     threads: int = 1  # torch threads per worker; timings are reported for this many
@@ -87,8 +88,9 @@ class SharedWorkspaceControllers:
     """Builds the controller of any method, sharing the robot's points and the loaded models."""
 
     def __init__(self, env: SharedWorkspaceEnv, poi: PoIConfig, self_model: str, human_model: str,
-                 pid: PIDConfig | None = None, combine: str = "active"):
+                 pid: PIDConfig | None = None, combine: str = "active", human_fallback: str = PERSON_LINKS):
         self.env, self.self_model, self.human_model, self.pid, self.combine = env, self_model, human_model, pid, combine
+        self.human_fallback = human_fallback
         body = env.body
         chain = body.chain.restricted(list(body.link_names), JOINTS)
         self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
@@ -116,12 +118,11 @@ class SharedWorkspaceControllers:
                          repulsion=TABLE_REPULSION)]
 
     def human_field(self, distance: str):
-        """The person's field of a distance model (loaded once)."""
+        """The person's field of a distance model (loaded once); a single network comes with its per-link fallback
+        (``methods.person_field``)."""
         if distance not in self._human:
             if distance == "redsdf":
-                import redsdf
-
-                self._human[distance] = redsdf.load(self.human_model)
+                self._human[distance] = person_field(self.human_model, self.human_fallback)
             else:
                 from redsdf.model.spheres import SphereField
 
@@ -129,6 +130,10 @@ class SharedWorkspaceControllers:
                                                     np.stack([HAND_CENTRE, HAND_CENTRE]),
                                                     np.full(2, HAND_RADIUS))
         return self._human[distance]
+
+    def fallbacks(self) -> int:
+        """Queries the person's fields have so far answered by their per-link fallback (``WithFallback``)."""
+        return sum(fallbacks(field) for field in self._human.values())
 
     def controller(self, method: str) -> Controller:
         distance, repulsion = parse_method(method)
@@ -149,7 +154,8 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     torch.set_num_threads(values["threads"])
     env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
-                                           values["human_model"], combine=values["combine"])
+                                           values["human_model"], combine=values["combine"],
+                                           human_fallback=values["human_fallback"])
 
 
 @lru_cache(maxsize=16)
@@ -161,13 +167,15 @@ def _setup(config: HriExperimentConfig, clips: dict) -> str:
     """The set-up every episode of an experiment shares, as a JSON string: the task, the points, the models and
     where the clips come from (``prepare_clips``), but not the number of episodes, so a run can grow."""
     values = config.to_dict()
-    kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "threads", "seed", "combine")}
+    kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "human_fallback", "threads", "seed",
+                                   "combine")}
     return json.dumps({**kept, "clips": clips}, sort_keys=True)
 
 
-def episode_clip(setup: str, seed: int) -> tuple[str, Clip]:
+def episode_clip(setup: str, seed: int) -> tuple[str, Clip, Clamped]:
     """The clip file name and clip an episode of ``seed`` plays: its own generated clip, or the user's clip
-    number (seed - first seed) mod their count."""
+    number (seed - first seed) mod their count; clamped into the person's joint limits as it is read (with a
+    ``ClipClampedWarning``), and what that moved."""
     values = json.loads(setup)
     clips = values["clips"]
     if "files" in clips:
@@ -176,25 +184,29 @@ def episode_clip(setup: str, seed: int) -> tuple[str, Clip]:
         from redsdf.motion.pick_place import clip_file
 
         path = clip_file(clips["generated"], seed)
-    return path.stem, read_clip(path)
+    human = _scene(setup)[0].human_body
+    clip, clamped = clamp_to_limits(read_clip(path).for_body(human.joint_names), human.limits, path.stem)
+    return path.stem, clip, clamped
 
 
 def run_episode(setup: str, method: str, seed: int, trace: bool = False, observer=None) -> dict:
     """One episode of ``method`` on the targets and clip of ``seed``; pure in its arguments but for timings.
     ``observer(step, env, q)``, if given, is called after every step (pictures)."""
-    env, _ = _scene(setup)
+    env, controllers = _scene(setup)
     controller = _controller(setup, method)
     c = env.config
-    clip_name, clip = episode_clip(setup, seed)
+    clip_name, clip, clamped = episode_clip(setup, seed)
     q, targets, human = env.reset(seed, clip)
     controller.reset()
-    active, held, steps, collision, faults = 0, 0, 0, None, []
+    active, held, steps, collision, faults, fallback_steps = 0, 0, 0, None, [], 0
     previous, jerk = None, 0.0
     distance_ms, step_ms, nearest, errors = [], [], [], []
     for step in range(c.steps):
+        answered_before = controllers.fallbacks()
         command = controller.step(q, {HAND: targets[active]}, observed={"human": human})
         if command.reason:
             faults.append(command.reason)
+        fallback_steps += controllers.fallbacks() > answered_before
         result = env.step(command.qdot)
         q, human, steps = result.q, result.human, step + 1
         if observer is not None:
@@ -225,6 +237,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
         "smoothness": jerk / max(1, c.steps - 1), "distance_ms": float(np.median(distance_ms)),
         "step_ms": float(np.median(step_ms)), "faults": len(faults), "first_fault": faults[0] if faults else "",
+        "fallbacks": fallback_steps, "clip_clamped": clamped.values,
     }
     if trace:
         record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "dt": c.dt}
@@ -267,6 +280,8 @@ def summarise(records: list[dict]) -> dict[str, dict]:
             "targets": mean_ci([r["targets_reached"] for r in mine]),
             "all_targets": float(np.mean([r["success"] for r in mine])),
             **control_metrics(mine),
+            "fallbacks": int(sum(r.get("fallbacks", 0) for r in mine)),  # episodes run before it was counted: 0
+            "clip_clamped": int(sum(r.get("clip_clamped", 0) for r in mine)),
         }
     return summary
 
@@ -280,7 +295,8 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
     return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])), ("# collisions", hits),
                                     ("# targets (of 9)", lambda s: plus_minus(s["targets"])),
                                     ("All 9 reached", lambda s: f"{100 * s['all_targets']:.1f} %"),
-                                    *control_rows(threads), ("Fail-safe stops (steps)", lambda s: str(s["faults"]))])
+                                    *control_rows(threads), ("Fail-safe stops (steps)", lambda s: str(s["faults"])),
+                                    ("Per-link fallbacks (steps)", lambda s: str(s.get("fallbacks", 0)))])
 
 
 def traced_episode(config: HriExperimentConfig, out: Path, method: str, seed: int, frames: int = 0,
@@ -343,7 +359,7 @@ def run_and_report(config: HriExperimentConfig, out: str | os.PathLike, workers:
 
 
 CSV_COLUMNS = ("method", "seed", "clip", "collision", "targets_reached", "success", "smoothness", "steps",
-               "distance_ms", "step_ms", "faults")
+               "distance_ms", "step_ms", "faults", "fallbacks", "clip_clamped")
 
 
 def scene_picture(config: HriExperimentConfig, out: Path, path: Path, time_s: float = 6.0,
@@ -356,7 +372,7 @@ def scene_picture(config: HriExperimentConfig, out: Path, path: Path, time_s: fl
 
     setup = _setup(config, prepare_clips(config, out, 1, False))
     env, controllers = _scene(setup)
-    _, clip = episode_clip(setup, config.seed)
+    _, clip, _ = episode_clip(setup, config.seed)
     env.reset(config.seed, clip)
     q_human, root = env.pose_human(time_s)
     field = controllers.human_field("redsdf")

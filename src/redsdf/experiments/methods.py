@@ -164,3 +164,29 @@ class WholeBodyControllers:
 def arm_points_world(controllers: WholeBodyControllers, q: np.ndarray) -> np.ndarray:
     """(132, 3) metres: both arms' points of interest at q (15,), for pictures."""
     return np.concatenate([p[0].numpy() for p in controllers.arm_kinematics(q).values()])
+
+
+PERSON_LINKS = "human-links"  # the shipped per-link person: it answers within the URDF's limits
+
+
+def person_field(name: str, fallback: str = PERSON_LINKS) -> Field:
+    """The person's field ``name`` as a controller asks it (loaded, a shipped name or a folder). A network
+    conditioned on q (one d(x, q)) refuses poses outside the range it was trained on, which inside a controller
+    would stop the robot; it comes wrapped so that the per-link field ``fallback`` of the same body answers those
+    (``WithFallback``, which counts them). A per-link field needs nothing: it accepts the body's own limits."""
+    import redsdf
+    from redsdf.model.fallback import WithFallback
+    from redsdf.model.links import LinkField
+
+    model = redsdf.load(name)
+    if isinstance(model, LinkField) or model.joint_limits is None:
+        return model
+    return WithFallback(model, redsdf.load(fallback))
+
+
+def fallbacks(field: Field) -> int:
+    """Queries so far that a person's field (``person_field``) answered by its per-link fallback; 0 for any
+    other field."""
+    from redsdf.model.fallback import WithFallback
+
+    return field.fallbacks if isinstance(field, WithFallback) else 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 from redsdf.errors import CheckpointError
@@ -54,11 +55,28 @@ def save(model, directory: str | os.PathLike, extra: dict | None = None) -> Path
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"  # models shipped with the package
 
 
+# Shipped models under their former names: the old name loads the new one, with a DeprecationWarning.
+RENAMED = {
+    # one per-link human: the same 16 group networks were shipped twice, differing only in the joint limits
+    # recorded with them, which a per-link field does not need (it answers within the URDF's limits)
+    "human-urdf-links": "human-links",
+    "human-motion-links": "human-links",
+}
+
+
 def resolve(directory: str | os.PathLike) -> Path:
-    """A checkpoint folder, or the name of a shipped model (``table``, ``human``) when no such folder exists."""
+    """A checkpoint folder, or the name of a shipped model (``table``, ``human``) when no such folder exists; a
+    former name of a shipped model (``RENAMED``) gives its new one, with a DeprecationWarning."""
     path = Path(directory)
-    if not path.exists() and (PRETRAINED / str(directory) / METADATA).exists():
-        return PRETRAINED / str(directory)
+    if path.exists():
+        return path
+    name = str(directory)
+    if name in RENAMED and not (PRETRAINED / name / METADATA).exists():
+        warnings.warn(f"the shipped model '{name}' is now '{RENAMED[name]}': load it by that name",
+                      DeprecationWarning, stacklevel=3)
+        name = RENAMED[name]
+    if (PRETRAINED / name / METADATA).exists():
+        return PRETRAINED / name
     return path
 
 

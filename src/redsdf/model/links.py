@@ -113,7 +113,9 @@ class LinkField(Field):
         self.chain, self.groups = chain, list(groups)
         self.config = config or CompositionConfig()
         self.body_name, self.joint_names = body_name, tuple(chain.joint_names)
-        self.joint_limits = np.stack([chain.lower, chain.upper], axis=1) if self.joint_names else None
+        # No group learned anything about q: the field answers wherever the kinematics do, within the URDF's
+        # limits, whatever narrower range the chain (or a checkpoint's record of it) was sampled in
+        self.joint_limits = kinematic_limits(chain) if self.joint_names else None
         self.metadata = metadata or {}
         base = np.asarray(base, dtype=np.float64)
         self._base = base
@@ -345,20 +347,23 @@ class LinkField(Field):
         return ((1 - s).double().unsqueeze(1) * q_gradient).float()
 
     def with_limits(self, limits: np.ndarray) -> "LinkField":
-        """The same groups asked within other joint limits, (dof, 2) radians or metres, kept inside the URDF's.
-        No group learned anything about q, so the range is the kinematics' alone: a per-link model of the human
-        serves the poses of motion clips as it serves uniform ones."""
+        """The same groups, refusing q outside narrower joint limits, (dof, 2) radians or metres, kept inside the
+        URDF's: a caller's own choice (a fit that should stay near poses it knows). The field needs none: no group
+        learned anything about q, so it answers anywhere within the URDF's limits, and a checkpoint loads with
+        those whatever range its kinematics record."""
         limits = np.asarray(limits, dtype=np.float64)
         if limits.shape != (self.dof, 2):
             raise ValueError(f"limits must be ({self.dof}, 2), got {limits.shape}")
         chain = Chain.from_dict(self.chain.to_dict())
-        urdf = np.array([[chain.joints[n].lower, chain.joints[n].upper] for n in chain.joint_names])
+        urdf = kinematic_limits(chain)
         chain.lower, chain.upper = np.maximum(limits[:, 0], urdf[:, 0]), np.minimum(limits[:, 1], urdf[:, 1])
         metadata = json.loads(json.dumps(self.metadata))
         if "body" in metadata:
             metadata["body"]["joint_limits"] = np.stack([chain.lower, chain.upper], axis=1).tolist()
-        return LinkField(chain, self.groups, self._base, self.centre, self.radius, self.body_name, self.config,
-                         metadata, batched=self._stack is not None)
+        narrowed = LinkField(chain, self.groups, self._base, self.centre, self.radius, self.body_name, self.config,
+                             metadata, batched=self._stack is not None)
+        narrowed.joint_limits = np.stack([chain.lower, chain.upper], axis=1)
+        return narrowed
 
     def scaled(self, scale: float = 1.0, segments: dict[str, float] | None = None) -> "LinkField":
         """The field of the body ``scale`` times larger about its chain's root, each group named in ``segments``
@@ -503,6 +508,12 @@ def load(directory: Path, metadata: dict) -> LinkField:
                          composition, kept, labels=labels,
                          surfaces=None if any(p is None for p in surfaces) else surfaces,
                          boxes=None if any(b is None for b in boxes) else boxes, **far)
+
+
+def kinematic_limits(chain: Chain) -> np.ndarray:
+    """(dof, 2) lower and upper limits of ``chain``'s joints as its URDF gives them (radians or metres), not the
+    narrower range its ``lower`` and ``upper`` may have been set to for sampling."""
+    return np.array([[chain.joints[n].lower, chain.joints[n].upper] for n in chain.joint_names], dtype=np.float64)
 
 
 def _frames_chain(chain: Chain, frames: list[str]) -> Chain:

@@ -17,7 +17,8 @@ the pelvis at the origin, the soles 1.056 m below it).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,8 @@ from redsdf.errors import InputError
 
 FORMAT, VERSION = "redsdf-clip", 1
 SUFFIX = ".npz"
+LIMIT_TOLERANCE = 1e-6  # radians or metres past a limit that still count as on it, as the kinematics' own check (a
+# float32 clip holds a limit to about 1e-7)
 
 
 @dataclass
@@ -81,6 +84,56 @@ class Clip:
                       else "the same joints in another order")
             raise InputError(f"the clip's joints are not the body's: {detail}")
         return self
+
+
+class ClipClampedWarning(UserWarning):
+    """A clip held joint values beyond its body's limits, and they were clamped onto the limits."""
+
+
+@dataclass(frozen=True)
+class Clamped:
+    """What ``clamp_to_limits`` moved: how many joint values, in how many frames, and per joint moved the largest
+    excess over its limit (radians, metres for a prismatic joint)."""
+
+    values: int = 0
+    frames: int = 0
+    joints: dict[str, float] = field(default_factory=dict)
+
+    def __str__(self) -> str:
+        worst = sorted(self.joints.items(), key=lambda item: -item[1])
+        named = ", ".join(f"{name} by up to {excess:.3g}" for name, excess in worst[:4])
+        more = f" and {len(worst) - 4} more joints" if len(worst) > 4 else ""
+        return f"{self.values} joint values in {self.frames} frames clamped: {named}{more}"
+
+
+def clamp_to_limits(clip: Clip, limits: np.ndarray, name: str = "") -> tuple[Clip, Clamped]:
+    """``clip`` with every joint value beyond the body's limits moved onto them, and what moved.
+
+    Recorded motion (motion capture, a keypoint fit) bends joints a little past a model's limits (a knee past
+    straight); the body, its kinematics and every field of it refuse such poses, so a clip is clamped once, when
+    it is read in, rather than refused frame by frame. A ``ClipClampedWarning`` naming the clip (``name``) and the
+    joints is issued when anything moved.
+
+    Args:
+        clip: the motion, its joints in the body's order (``Clip.for_body``).
+        limits: (J, 2) lower and upper limit per joint, radians (metres for a prismatic joint), the body's own
+            (``ArticulatedBody.limits``).
+    """
+    limits = np.asarray(limits, dtype=np.float64)
+    if limits.shape != (len(clip.joint_names), 2):
+        raise InputError(f"limits must be ({len(clip.joint_names)}, 2), one row per joint of the clip; got "
+                         f"{limits.shape}")
+    q = clip.q.astype(np.float64)
+    excess = np.maximum(limits[:, 0] - q, q - limits[:, 1])  # (T, J) > 0 where beyond a limit
+    beyond = excess > LIMIT_TOLERANCE
+    if not beyond.any():
+        return clip, Clamped()
+    moved = np.flatnonzero(beyond.any(axis=0))
+    clamped = Clamped(int(beyond.sum()), int(beyond.any(axis=1).sum()),
+                      {clip.joint_names[k]: round(float(excess[:, k].max()), 6) for k in moved})
+    warnings.warn(ClipClampedWarning(f"clip{' ' + repr(name) if name else ''}: {clamped}"), stacklevel=2)
+    q = np.clip(q, limits[:, 0], limits[:, 1])  # stored as float32: within the tolerance of the limit
+    return Clip(clip.fps, clip.joint_names, q, clip.root, clip.body), clamped
 
 
 def write_clip(clip: Clip, path: str | os.PathLike) -> Path:

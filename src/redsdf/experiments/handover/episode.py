@@ -8,6 +8,7 @@ import numpy as np
 from redsdf.envs.hri import HAND
 from redsdf.experiments.handover.scene import HandoverExperimentConfig, HandoverScene
 from redsdf.experiments.handover.tracker import SimulatedTracker
+from redsdf.motion.clip import clamp_to_limits
 from redsdf.motion.handover import HandoverMotion
 from redsdf.perception.ik import KeypointFitter
 
@@ -77,7 +78,8 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
 
     scene = scene or HandoverScene(config)
     env, c = scene.env, config
-    clip = HandoverMotion(c.motion).clip(seed)
+    clip, clamped = clamp_to_limits(HandoverMotion(c.motion).clip(seed).for_body(env.human_body.joint_names),
+                                    env.human_body.limits, f"handover {seed}")
     tracker = SimulatedTracker(c.tracker, env.human_body, clip, seed, c.task.episode_s)
     q, _ = env.reset(clip)
     loop = scene.loop
@@ -85,6 +87,7 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
     loop.reset()
     phases = _Phases(scene)
     trace, reasons, contact = [], {}, None
+    faults = fallback_steps = 0  # control steps the fail-safe stopped; steps the person's per-link fallback answered
     bar = tqdm(total=c.task.steps, desc="handover", unit="step", disable=not progress, dynamic_ncols=True)
     for step in range(c.task.steps):
         now = step * c.task.dt
@@ -95,7 +98,10 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
         hand = env.hand()
         target = phases.update(now, hand, loop.estimate) if loop.estimate is not None else hand
         loop.switch(scene.controllers[phases.phase])
+        answered_before = scene.fallbacks
         result = loop.step(q, {HAND: target}, now)
+        faults += bool(result.reason)
+        fallback_steps += scene.fallbacks > answered_before
         carried = phases.handed_over_s is None
         outcome = env.step(result.qdot, carried=carried)
         if not carried:  # the object is in the person's hand
@@ -117,7 +123,8 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
             break
     bar.close()
     record = summarise(trace, c, phases.handed_over_s, contact, reasons, scene.point_count)
-    return {"method": "handover", "seed": seed, **record, "trace": trace}
+    return {"method": "handover", "seed": seed, **record, "faults": faults, "fallbacks": fallback_steps,
+            "clip_clamped": clamped.values, "trace": trace}
 
 
 def _estimator(fitter: KeypointFitter):

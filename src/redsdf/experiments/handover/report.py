@@ -82,7 +82,8 @@ def run_and_report(config: HandoverExperimentConfig, out: str | os.PathLike, wor
 
 
 EPISODE_COLUMNS = ("seed", "handed_over", "handed_over_s", "final_approach_s", "contact",
-                   "entered_keep_out_before_final", "frames_not_solved", "steps")
+                   "entered_keep_out_before_final", "frames_not_solved", "steps", "faults", "fallbacks",
+                   "clip_clamped")
 
 
 def summarise_episodes(records: list[dict], config: HandoverExperimentConfig) -> dict:
@@ -108,6 +109,10 @@ def summarise_episodes(records: list[dict], config: HandoverExperimentConfig) ->
                               "mean_ci": [round(v, 3) for v in mean_ci(times)] if times else None},
             "watchdog_steps": {s: int(sum(r["watchdog"][s] for r in records)) for s in ("tracking", "braking",
                                                                                         "stopped")},
+            # episodes run before these were counted read 0
+            "faults": int(sum(r.get("faults", 0) for r in records)),
+            "fallbacks": int(sum(r.get("fallbacks", 0) for r in records)),
+            "clip_clamped": int(sum(r.get("clip_clamped", 0) for r in records)),
             "keep_out": config.keep_out, "points_of_interest": records[0]["points_of_interest"],
             "timing_ms": timing}
 
@@ -128,6 +133,8 @@ def format_table(summary: dict) -> str:
             ("time to hand over: median (s)", str(summary["handed_over_s"]["median"])),
             ("control steps tracking / braking / stopped", " / ".join(str(v) for v in
                                                                       summary["watchdog_steps"].values())),
+            ("fail-safe stops (control steps)", str(summary.get("faults", 0))),
+            ("the person's per-link fallback answered (control steps)", str(summary.get("fallbacks", 0))),
             ("points of interest", str(summary["points_of_interest"]))]
     for stage, label in (("pose_update", "pose update (keypoints to the person's q and pose)"),
                          ("field_query", "the person's field at the points of interest"),

@@ -13,7 +13,7 @@ from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.handover import HandoverConfig, HandoverEnv
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM
 from redsdf.experiments.handover.tracker import TrackerConfig
-from redsdf.experiments.methods import PoIConfig
+from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field
 from redsdf.motion.handover import HandoverMotionConfig
 from redsdf.motion.pick_place import GRASP_POINT
 from redsdf.perception.ik import BodyPoints, KeypointFitConfig, KeypointFitter
@@ -46,7 +46,8 @@ class HandoverExperimentConfig:
     still_s: float = 0.5  # ...for this long
     success_radius: float = 0.03  # metres (IV-B)
     hold_steps: int = 30  # consecutive steps within it that hand the object over (the HRI task's rule)
-    human_model: str = "human-motion-links"  # asked within the URDF's limits: its groups do not depend on q
+    human_model: str = PERSON_LINKS  # per link: any pose within the URDF's limits (its groups do not depend on q)
+    human_fallback: str = PERSON_LINKS  # answers where a single network d(x, q) as human_model ends its range
     self_model: str = "tiago-self-links"
     poi: PoIConfig = field(default_factory=PoIConfig)
     threads: int = 1
@@ -73,9 +74,7 @@ class HandoverScene:
         self.config = c = config
         self.env = HandoverEnv(c.task)
         body, human = self.env.body, self.env.human_body
-        self.human_field = redsdf.load(c.human_model)
-        if hasattr(self.human_field, "with_limits"):
-            self.human_field = self.human_field.with_limits(human.limits)
+        self.human_field = person_field(c.human_model, c.human_fallback)
         self.exact = human.exact
         self.fitter = KeypointFitter(human, FORMATS[c.tracker.format], c.tracker.format, c.fit,
                                      limits=self.human_field.joint_limits)
@@ -91,6 +90,11 @@ class HandoverScene:
         self.controllers = {"approach": self._approach(), "final": self._final()}
         self.controllers["retreat"] = self.controllers["approach"]
         self.loop = ReactiveLoop(self.controllers["approach"], watchdog=c.watchdog)
+
+    @property
+    def fallbacks(self) -> int:
+        """Queries of the person's field so far answered by its per-link fallback (``methods.person_field``)."""
+        return fallbacks(self.human_field)
 
     @property
     def point_count(self) -> int:
