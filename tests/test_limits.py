@@ -13,6 +13,7 @@ from redsdf.control.apf import Controller, Obstacle, RepulsionConfig
 from redsdf.errors import InputError
 from redsdf.experiments.methods import fallbacks, person_field
 from redsdf.model.fallback import WithFallback
+from redsdf.model.field import MirroredField
 from redsdf.model.links import LinkField, kinematic_limits
 from redsdf.motion.clip import Clip, ClipClampedWarning, clamp_to_limits
 
@@ -131,7 +132,7 @@ def test_each_point_is_answered_by_the_field_whose_range_holds_its_q(human, link
     np.testing.assert_allclose(d[::2], d_network, atol=1e-6)
     np.testing.assert_allclose(d[1::2], d_links, atol=1e-6)
     np.testing.assert_allclose(g[1::2], g_links, atol=1e-6)
-    assert person.fallbacks == 1
+    assert person.fallbacks == 1 and fallbacks(MirroredField(person)) == 1  # counted through a wrapper too
     with pytest.raises(ValueError, match="same body"):
         WithFallback(network, redsdf.load("tiago-self-links"))
 

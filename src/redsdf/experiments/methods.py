@@ -185,8 +185,10 @@ def person_field(name: str, fallback: str = PERSON_LINKS) -> Field:
 
 
 def fallbacks(field: Field) -> int:
-    """Queries so far that a person's field (``person_field``) answered by its per-link fallback; 0 for any
-    other field."""
+    """Queries so far that a person's field (``person_field``) answered by its per-link fallback, seen through
+    fields that wrap another as ``.field`` (a mirror, a scaled person); 0 for any other field."""
     from redsdf.model.fallback import WithFallback
 
+    while not isinstance(field, WithFallback) and isinstance(getattr(field, "field", None), Field):
+        field = field.field
     return field.fallbacks if isinstance(field, WithFallback) else 0
