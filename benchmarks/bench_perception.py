@@ -33,7 +33,7 @@ def keypoint_fits(human, clips, frames_per_clip: int, warm_iterations: int | Non
     surface = BodyPoints.surface(human, per_link=32)
     config = KeypointFitConfig()
     if warm_iterations is not None:
-        config = replace(config, warm_iterations=warm_iterations)
+        config = replace(config, warm_iterations=warm_iterations, converge=False)  # exactly that many
     results = {}
     for fmt, names in FORMATS.items():
         fitter = KeypointFitter(human, names, fmt, config)
@@ -117,7 +117,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=300, help="frames tracked per clip (10 s at 30 Hz)")
     parser.add_argument("--refinements", type=int, default=10, help="single frames refined on a depth cloud")
     parser.add_argument("--warm-iterations", type=int, help="Levenberg-Marquardt iterations per tracked frame "
-                        "(default: KeypointFitConfig's)")
+                        "instead of iterating each until it converges (KeypointFitConfig's default)")
     parser.add_argument("--parts", nargs="+", default=["fits", "refinement", "loop"],
                         choices=("fits", "refinement", "loop"), help="which measurements to run")
     parser.add_argument("--json", help="write the results here too")

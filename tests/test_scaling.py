@@ -114,13 +114,46 @@ def test_a_scaled_learned_field_is_the_field_at_the_shrunk_point(human):
             scaled.save("unused")
 
 
+def test_any_field_is_posed_for_a_scaled_person(human):
+    """``for_body``: a field that is not per-link (here the exact distance as a Field) answers for a uniformly
+    scaled person as s d(x / s, q), which is that person's exact distance; per-segment ratios it refuses."""
+    from redsdf.model.field import ExactField
+    from redsdf.model.scaled import ScaledField, for_body
+
+    person = load_human(1.62)
+    field = for_body(ExactField(human), person)
+    assert isinstance(field, ScaledField) and for_body(field, human) is field
+    x = np.random.default_rng(2).normal(0.0, 0.5, (200, 3))
+    q = human.default_q
+    assert_close(field.distance(x.astype(np.float32), q)[0], person.exact(x, q)[0], 2e-6, "scaled exact field")
+    with pytest.raises(InputError, match="per-segment"):
+        for_body(ExactField(human), human.scaled(1.0, {"left_upperleg": 1.1}))
+
+
+def test_a_clip_is_played_with_the_soles_on_the_floor(human):
+    """The default human's clips stand its soles on the floor (z = 0); a shorter or taller person plays them
+    with the root's height scaled so that theirs stay there too."""
+    from redsdf.envs.hri import played_by
+    from redsdf.motion.clip import Clip
+    from redsdf.motion.pick_place import PELVIS_HEIGHT
+
+    root = np.eye(4)
+    root[2, 3] = PELVIS_HEIGHT
+    clip = Clip(30.0, human.joint_names, human.default_q[None], root[None])
+    assert played_by(clip, human) is clip
+    for person in (load_human(1.6), load_human(1.95, LONG_LEGS)):
+        played = played_by(clip, person)
+        soles = min(p.vertices[:, 2].min() for p in person.posed(person.default_q).parts) + played.root[0, 2, 3]
+        assert abs(soles) < 1e-3, f"{person.height:.2f} m: soles at {1e3 * soles:.1f} mm"
+
+
 # --- the fitter ------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("height", [1.6, 1.95])
 def test_the_fitter_recovers_a_persons_size_from_their_keypoints(human, height):
     """The 1.79 m default human fitted to the exact COCO-17 keypoints of a person of another height: its size
     estimate (one factor, from the first 10 frames) is within 3 % of the truth, and the fit then keeps the
-    keypoints within 1 cm on average (the default human as it is: 2.6 to 3.0 cm, docs/body-size.md)."""
+    keypoints within 1 cm on average (with its size fixed: 2.6 to 4.0 cm at 1.6 and 1.95 m, docs/body-size.md)."""
     person = load_human(height)
     q, root, t = swinging_arms(person, peak_speed=2.0, seconds=1.0)
     truth = BodyPoints.landmarks(person, landmarks_for(COCO, "coco17")).at(q, root)
@@ -150,9 +183,9 @@ def test_per_segment_sizes_find_longer_legs(human):
 
 def test_the_fit_keeps_up_with_a_hand_at_5_m_per_s(human):
     """The default human's own COCO-17 keypoints, the right hand swinging at up to 5 m/s at 30 Hz: with the
-    convergence rule every tracked keypoint stays within 2 cm of the truth (measured: 3.2 mm mean, 9.3 mm p95,
-    17 mm at most). The fitter as first shipped (``KeypointFitConfig.original()``: one iteration a frame,
-    quadratic smoothing towards the last frame) lags it: 12.7 mm mean, 39.8 mm p95, 201 mm at most. The frame
+    convergence rule every tracked keypoint stays within 2 cm of the truth (measured: 3.0 mm mean, 9.1 mm p95,
+    17.4 mm at most). The fitter as first shipped (``KeypointFitConfig.original()``: one iteration a frame,
+    quadratic smoothing towards the last frame) lags it: 12.5 mm mean, 39.4 mm p95, 200.6 mm at most. The frame
     budget is raised so that the outcome does not hang on how busy the machine is (docs/body-size.md times it)."""
     q, root, t = swinging_arms(human, peak_speed=5.0)
     fitter = KeypointFitter(human, COCO, "coco17", KeypointFitConfig(frame_budget_s=1.0))

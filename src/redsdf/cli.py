@@ -402,7 +402,8 @@ def cmd_hri(args) -> None:
     methods = tuple(m for group in args.methods for m in group.split(",") if m)
     config = HriExperimentConfig(episodes=args.episodes, seed=args.seed, self_model=args.self_model,
                                  human_model=args.human_model, clips=args.clips, combine=args.combine,
-                                 task=SharedWorkspaceConfig(episode_s=args.episode_seconds, drive=args.drive),
+                                 task=SharedWorkspaceConfig(episode_s=args.episode_seconds, drive=args.drive,
+                                                            human_height=args.height),
                                  **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                            pictures=not args.no_pictures)
@@ -417,7 +418,8 @@ def cmd_handover(args) -> None:
     outage = None if args.no_outage else tuple(args.outage)
     tracker = TrackerConfig(format=args.format, noise=args.noise, dropout=args.dropout, latency_s=args.latency,
                             outage=outage)
-    config = HandoverExperimentConfig(seed=args.seed, episodes=args.episodes, task=HandoverConfig(episode_s=args.seconds),
+    config = HandoverExperimentConfig(seed=args.seed, episodes=args.episodes,
+                                      task=HandoverConfig(episode_s=args.seconds, human_height=args.height),
                                       tracker=tracker, keep_out=args.keep_out, human_model=args.human_model,
                                       threads=args.threads)
     summary = run_and_report(config, args.out, workers=args.workers, pictures=not args.no_pictures,
@@ -428,9 +430,9 @@ def cmd_handover(args) -> None:
 
 def cmd_track(args) -> None:
     from redsdf.atomic import write_text
-    from redsdf.geometry.articulated import load_articulated
+    from redsdf.geometry.articulated import load_human
     from redsdf.motion.clip import write_clip
-    from redsdf.perception.ik import KeypointFitter
+    from redsdf.perception.ik import KeypointFitConfig, KeypointFitter
     from redsdf.perception.keypoints import read_keypoints
 
     source = Path(args.keypoints)
@@ -442,12 +444,14 @@ def cmd_track(args) -> None:
         keypoints = read_marker_bag(source, topic=args.topic, format=args.format or "azure-kinect", body=args.body)
     if args.transform:
         keypoints = keypoints.transformed(_read_transform(args.transform))
-    fitter = KeypointFitter(load_articulated("human"), keypoints.names, args.format)
+    config = KeypointFitConfig.original() if args.single_iteration else KeypointFitConfig(size=args.size)
+    fitter = KeypointFitter(load_human(args.height), keypoints.names, args.format, config)
     track = fitter.track(keypoints)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     track.write(out / "track.npz")
-    summary = track.summary()
+    scale, segments = fitter.size
+    summary = {**track.summary(), "size": {"height_m": args.height, "scale": scale, "segments": segments}}
     write_text(out / "fit.json", json.dumps(summary, indent=1))
     if summary["solved"]:
         write_clip(track.to_clip(), out / "clip.npz")
@@ -456,6 +460,11 @@ def cmd_track(args) -> None:
     for frame, reason in list(summary["not_solved"].items())[:5]:
         print(f"  frame {frame} not solved: {reason}")
     print(f"poses (track.npz), clip (clip.npz) and fit errors (fit.json) in {out}")
+
+
+def _add_height_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--height", type=float, help="the person's height in metres: the default human scaled, and "
+                        "its field and keypoint fit with it (default: the default human's own 1.787 m)")
 
 
 def _read_transform(path: str):
@@ -635,6 +644,7 @@ def build_parser() -> argparse.ArgumentParser:
     hr.add_argument("--human-model", default=HriExperimentConfig.human_model, help="the person's field of the redsdf "
                     "methods (a single network d(x, q) is answered by the per-link human outside its range)")
     hr.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
+    _add_height_option(hr)
     hr.add_argument("--drive", choices=("position+velocity", "velocity"),
                     default=SharedWorkspaceConfig.drive, help="how pybullet's motors follow the command: position "
                     "targets with the velocity (1.2 times the command) or velocity control (exactly)")
@@ -671,6 +681,7 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--human-model", default="human-links", help="the person's field (a single network d(x, q) is "
                     "answered by the per-link human outside its range)")
     ho.add_argument("--threads", type=int, default=1, help="torch threads (timings are reported for this many)")
+    _add_height_option(ho)
     ho.add_argument("--no-pictures", action="store_true", help="only the summary and the trace")
     ho.add_argument("--quiet", action="store_true", help="no progress bar")
     ho.set_defaults(run=cmd_handover)
@@ -686,6 +697,12 @@ def build_parser() -> argparse.ArgumentParser:
     tk.add_argument("--body", type=int, help="the tracked body id in the bag (default: the one seen most)")
     tk.add_argument("--transform", metavar="FILE", help="a 4 x 4 pose (.npy or 16 numbers in text) taking the "
                     "keypoints' frame to the world (z up)")
+    _add_height_option(tk)
+    tk.add_argument("--size", choices=("fixed", "scale", "segments"), default="scale", help="the person's size: "
+                    "as --height says (fixed), or estimated from the first frames as one factor (scale) or per "
+                    "segment (segments)")
+    tk.add_argument("--single-iteration", action="store_true", help="the fit as first shipped: one iteration a "
+                    "frame, quadratic smoothing, the size fixed (it lags fast motion)")
     tk.set_defaults(run=cmd_track)
 
     ft = commands.add_parser("fit", help="data, training, evaluation and pictures in one go",

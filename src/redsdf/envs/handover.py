@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig, PosedBody
-from redsdf.envs.hri import HAND, JOINTS, SharedWorkspaceConfig, held_joints
-from redsdf.geometry.articulated import ArticulatedBody, load_articulated
+from redsdf.envs.hri import HAND, JOINTS, SharedWorkspaceConfig, held_joints, played_by
+from redsdf.geometry.articulated import ArticulatedBody, load_articulated, load_human
 from redsdf.motion.clip import Clip
 
 _SHARED = SharedWorkspaceConfig()
@@ -28,6 +28,7 @@ class HandoverConfig(ControlLoopConfig):
     tucked_left: tuple[float, ...] = _SHARED.tucked_left  # radians, held
     object_radius: float = 0.035  # metres: a bottle, held upright at the gripper's grasping frame
     object_length: float = 0.20
+    human_height: float | None = None  # metres: the person, the default human scaled (None: its own 1.787 m)
 
 
 @dataclass
@@ -48,7 +49,7 @@ class HandoverEnv:
         self.config = config or HandoverConfig()
         c = self.config
         self.body = robot or load_articulated("tiago")
-        self.human_body = human or load_articulated("human")
+        self.human_body = human or load_human(c.human_height)
         self.joint_names = JOINTS
         chain = self.body.chain.restricted(list(self.body.link_names), JOINTS)
         self.lower, self.upper = chain.lower, chain.upper
@@ -70,7 +71,7 @@ class HandoverEnv:
 
     def reset(self, clip: Clip) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """The start pose and the person at the clip's start: q (8,) and the person's (q, pose)."""
-        self.clip = clip.for_body(self.human_body.joint_names)
+        self.clip = played_by(clip.for_body(self.human_body.joint_names), self.human_body)
         self._clip_links = self.clip.root.astype(np.float64)[:, None] @ self.human_body.link_poses(self.clip.q)
         self.robot.reset(self.start_q, self.held)
         human = self.pose_human(0.0)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig, PosedBody
-from redsdf.geometry.articulated import ArticulatedBody, load_articulated
+from redsdf.geometry.articulated import ArticulatedBody, load_articulated, load_human
 from redsdf.motion.clip import Clip
 
 JOINTS = ("torso_lift_joint",) + tuple(f"arm_right_{k}_joint" for k in range(1, 8))
@@ -27,6 +27,19 @@ def held_joints(body: ArticulatedBody, tucked_left) -> dict[str, float]:
     values = dict(zip(LEFT_ARM, tucked_left))
     values.update({n: 0.0 for n in body.joint_names if n.startswith("head_")})
     return values
+
+
+def played_by(clip: Clip, human: ArticulatedBody) -> Clip:
+    """A clip of the default human as ``human`` plays it: the same joint angles, the root's height above the
+    floor scaled with the body's (its ``sole_depth`` against the default human's), so that its soles stay on the
+    floor. The clip itself unchanged for the default human."""
+    from redsdf.motion.pick_place import PELVIS_HEIGHT
+
+    if getattr(human, "size", (1.0, {})) == (1.0, {}):  # the default human (or a body with no size, SMPL's)
+        return clip
+    root = clip.root.copy()
+    root[:, 2, 3] *= human.sole_depth / PELVIS_HEIGHT
+    return Clip(clip.fps, clip.joint_names, clip.q, root, body=clip.body)
 
 
 @dataclass
@@ -49,6 +62,8 @@ class SharedWorkspaceConfig(ControlLoopConfig):
     tucked_left: tuple[float, ...] = (0.0, np.pi / 2, np.pi / 2, np.pi / 2, 0.0, -1.41, 0.0)  # radians, held: the
     # authors', but for joint 6, whose -pi/2 lies outside its limit (+-1.414)
     human_start_s: float = 0.0  # where in the clip an episode starts
+    human_height: float | None = None  # metres: the person, the default human scaled (None: its own 1.787 m);
+    # the clips are the default human's, played with the root's height scaled (``played_by``)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -82,7 +97,7 @@ class SharedWorkspaceEnv:
         self.config = config or SharedWorkspaceConfig()
         c = self.config
         self.body = robot or load_articulated("tiago")
-        self.human_body = human or load_articulated("human")
+        self.human_body = human or load_human(c.human_height)
         self.joint_names = JOINTS
         chain = self.body.chain.restricted(list(self.body.link_names), JOINTS)
         self.lower, self.upper = chain.lower, chain.upper
@@ -114,7 +129,7 @@ class SharedWorkspaceEnv:
     def reset(self, seed: int, clip: Clip) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """Start pose, the targets of ``seed``, the person at the clip's start: returns q (8,), targets (T, 3)
         and the person's (q, pose)."""
-        self.clip = clip.for_body(self.human_body.joint_names)
+        self.clip = played_by(clip.for_body(self.human_body.joint_names), self.human_body)
         # every frame's link poses in one batch: the person is then only placed, step by step
         self._clip_links = self.clip.root.astype(np.float64)[:, None] @ self.human_body.link_poses(self.clip.q)
         self.robot.reset(self.start_q, self.held)

@@ -122,13 +122,17 @@ class SharedWorkspaceControllers:
         (``methods.person_field``)."""
         if distance not in self._human:
             if distance == "redsdf":
-                self._human[distance] = person_field(self.human_model, self.human_fallback)
+                from redsdf.model.scaled import for_body
+
+                # the model is of the default human: posed for the person's size (envs.hri human_height)
+                self._human[distance] = for_body(person_field(self.human_model, self.human_fallback),
+                                                 self.env.human_body)
             else:
                 from redsdf.model.spheres import SphereField
 
-                self._human[distance] = SphereField(self.env.human_body, ["left_hand", "right_hand"],
-                                                    np.stack([HAND_CENTRE, HAND_CENTRE]),
-                                                    np.full(2, HAND_RADIUS))
+                person, hands = self.env.human_body, ["left_hand", "right_hand"]
+                self._human[distance] = SphereField(person, hands, person.placed(hands, np.stack([HAND_CENTRE] * 2)),
+                                                    np.full(2, HAND_RADIUS) * person.link_ratio["right_hand"])
         return self._human[distance]
 
     def fallbacks(self) -> int:

@@ -154,6 +154,19 @@ class ArticulatedBody(Reach):
         z = np.concatenate([part.vertices[:, 2] for part in self.posed(self.default_q).parts])
         return float(z.max() - z.min())
 
+    @property
+    def size(self) -> tuple[float, dict[str, float]]:
+        """(scale, segments) of this body against the URDF's: ``field.scaled(*body.size)`` is a field of the
+        URDF's body posed for this one (``LinkField.scaled``)."""
+        return self.spec.scale, dict(self.spec.segments)
+
+    @cached_property
+    def sole_depth(self) -> float:
+        """Metres from the chain's root down to the lowest point at ``default_q`` (base frame z): how high a
+        person's root stands above the floor (the default human: 1.056 m, ``motion.pick_place.PELVIS_HEIGHT``)."""
+        root = self.base[2, 3]
+        return float(root - min(part.vertices[:, 2].min() for part in self.posed(self.default_q).parts))
+
     def scaled(self, scale: float = 1.0, segments: dict[str, float] | None = None) -> "ArticulatedBody":
         """This body ``scale`` times larger about its chain's root, each rigid group named in ``segments`` (group
         frame -> ratio) that much larger again about its frame (``link_ratios``); its exact distance is the

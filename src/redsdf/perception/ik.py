@@ -171,6 +171,7 @@ class KeypointFitter:
         """Forget the stream (the next ``update`` starts cold) and the person's size."""
         self._last: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
         self._last_time = -np.inf
+        self._motion: torch.Tensor | None = None  # (1, 6 + dof) how far the last tracked frame moved
         self.landmarks = self._unit
         self._scale, self._segments = 1.0, {}
         self._sizing: list[tuple[torch.Tensor, torch.Tensor, tuple]] = []  # frames the size is estimated from
@@ -197,7 +198,7 @@ class KeypointFitter:
         warm = self._last is not None and time_s - self._last_time <= c.restart_after_s
         if warm:
             solution = self._solve(y, weights, self._last, self._last, c.max_warm_iterations if c.converge
-                                   else c.warm_iterations, converge=c.converge)
+                                   else c.warm_iterations, converge=c.converge, motion=self._motion)
         else:
             solution = self._solve(y, weights, None, None, c.iterations)
         if not self._sized:
@@ -208,6 +209,7 @@ class KeypointFitter:
                 solution = (*(t[-1:] for t in solved[:3]), solved[3][-1:])
                 self._sized = len(self._sizing) == c.size_frames
         q, rotation, translation, residual = solution
+        self._motion = self._deviation(q, rotation, translation, self._last).abs() if warm else None
         self._last, self._last_time = (q, rotation, translation), time_s
         return q[0].numpy().copy(), _pose(rotation[0], translation[0]), residual[0]
 
@@ -294,9 +296,11 @@ class KeypointFitter:
         rotation, translation = _align(local, y, use)
         return q, rotation, translation
 
-    def _solve(self, y, weights, start, previous, iterations: int, converge: bool = False):
+    def _solve(self, y, weights, start, previous, iterations: int, converge: bool = False, motion=None):
         """Levenberg-Marquardt from ``start`` (q, rotation, translation) or, with None, from the rest pose aligned
-        to the trunk, smoothed towards ``previous`` (the last frame's solution; None: no smoothing). With
+        to the trunk, smoothed towards ``previous`` (the last frame's solution; None: no smoothing), its Huber
+        weights in the first iteration taken where the pose has moved at least as far as ``motion`` (B, 6 + dof),
+        the last frame's move: a warm start sits on the previous pose, where every weight is the quadratic one. With
         ``converge`` it stops early once the cost falls by less than ``cost_tolerance`` of itself, and starts no
         iteration after ``frame_budget_s``; always once no step is longer than ``tolerance``. Returns q (B, J),
         rotations (B, 3, 3), translations (B, 3) and the residuals (B, K) metres, NaN where a keypoint was not
@@ -319,7 +323,9 @@ class KeypointFitter:
             prior, pull = posture, posture * away
             if previous is not None:  # towards the previous frame, each coordinate by its Huber weight
                 deviation = self._deviation(q, rotation, translation, previous)
-                smoothing = c.smoothing * _huber_weight(deviation.abs(), c.smoothing_huber)
+                moved = deviation.abs() if motion is None else torch.maximum(deviation.abs(), motion)
+                motion = None  # the first iteration's only: from then on the pose has moved itself
+                smoothing = c.smoothing * _huber_weight(moved, c.smoothing_huber)
                 prior, pull = prior + smoothing, pull + smoothing * deviation
             H = torch.einsum("bni,bn,bnj->bij", J, w, J) + torch.diag_embed(prior)
             g = torch.einsum("bni,bn,bn->bi", J, w, error.reshape(count, -1)) + pull

@@ -74,11 +74,14 @@ class HandoverScene:
         self.config = c = config
         self.env = HandoverEnv(c.task)
         body, human = self.env.body, self.env.human_body
-        self.human_field = person_field(c.human_model, c.human_fallback)
+        from redsdf.model.scaled import for_body
+
+        # the model is of the default human: posed for the person's size (HandoverConfig.human_height)
+        self.human_field = for_body(person_field(c.human_model, c.human_fallback), human)
         self.exact = human.exact
         self.fitter = KeypointFitter(human, FORMATS[c.tracker.format], c.tracker.format, c.fit,
                                      limits=self.human_field.joint_limits)
-        self.grasp = BodyPoints(human, ["right_hand"], GRASP_POINT[None])
+        self.grasp = BodyPoints(human, ["right_hand"], human.placed(["right_hand"], GRASP_POINT[None]))
         self.points, self.slices = _points_of_interest(body, c.poi)
         self.kinematics = PointKinematics(body.chain, JOINTS, self.points, held=self.env.held)
         self_model = redsdf.load(c.self_model)
