@@ -387,7 +387,7 @@ def cmd_wbc(args) -> None:
 
     methods = tuple(m for group in args.methods for m in group.split(",") if m)
     config = WholeBodyExperimentConfig(episodes=args.episodes, seed=args.seed, model=args.model,
-                                       task=WholeBodyTaskConfig(episode_s=args.episode_seconds),
+                                       task=WholeBodyTaskConfig(episode_s=args.episode_seconds, drive=args.drive),
                                        **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                            pictures=not args.no_pictures)
@@ -607,6 +607,8 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--quiet", action="store_true", help="no progress bar")
     cl.set_defaults(run=cmd_clips)
 
+    from redsdf.envs.bullet import DRIVES
+    from redsdf.envs.wbc import WholeBodyTaskConfig
     from redsdf.experiments.methods import METHODS
 
     wb = commands.add_parser("wbc", help="whole-body control of TIAGo++: every method on the same targets, the "
@@ -620,6 +622,9 @@ def build_parser() -> argparse.ArgumentParser:
     wb.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")
     wb.add_argument("--model", default="tiago-self", help="the TIAGo++ self-collision model of the redsdf methods")
     wb.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
+    wb.add_argument("--drive", choices=DRIVES, default=WholeBodyTaskConfig.drive, help="how pybullet's motors "
+                    "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "
+                    "it) or position targets alone (0.34 times it)")
     wb.add_argument("--workers", type=int, help="local processes (default: all cores)")
     wb.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
     wb.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
@@ -645,9 +650,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "methods (a single network d(x, q) is answered by the per-link human outside its range)")
     hr.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
     _add_height_option(hr)
-    hr.add_argument("--drive", choices=("position+velocity", "velocity"),
-                    default=SharedWorkspaceConfig.drive, help="how pybullet's motors follow the command: position "
-                    "targets with the velocity (1.2 times the command) or velocity control (exactly)")
+    hr.add_argument("--drive", choices=DRIVES, default=SharedWorkspaceConfig.drive, help="how pybullet's motors "
+                    "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "
+                    "it) or position targets alone (0.34 times it)")
     hr.add_argument("--combine", choices=("mean", "active"), default=HriExperimentConfig.combine,
                     help="a point's pushes over the person, the table and the body: their mean (eq. 7) or the mean "
                     "over those within kappa")
