@@ -40,6 +40,15 @@ def assert_close(actual, expected, atol, what=""):
         f"{what}: max difference {diff.max():.3g} > {atol:.3g} at {worst}: {actual[worst]} vs {expected[worst]}")
 
 
+def markdown_rows(table: str) -> dict[str, list[str]]:
+    """A markdown table with a header row, a rule and rows of "| name | cell | ... |" as {name: [cells]}."""
+    rows = {}
+    for line in table.strip().splitlines()[2:]:
+        name, *cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        rows[name] = cells
+    return rows
+
+
 # A planar two-link arm of boxes on a base block: link "upper" turns about z at the base's top, link "fore"
 # about z at the upper link's tip, 0.1 m lower. With the elbow bent back (near pi) the fore link swings into
 # the base column, a collision between links that are not adjacent; the distances are known in closed form.

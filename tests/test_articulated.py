@@ -174,17 +174,52 @@ def test_bad_input_errors(tmp_path, two_link_urdf, tiago):
         load_articulated("no_such_robot")
 
 
+def _raycasting_scene(meshes):
+    """An Open3D ray-casting scene of the triangles of ``meshes`` (float32)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    for mesh in meshes:
+        scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                            o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    return scene
+
+
 def test_mirrored_field_reflects_points_and_gradients(tiago_self):
-    """MirroredField on the exact field of body + left arm is the exact field of its mirror image."""
+    """MirroredField on the exact field of body + left arm is the exact field of its mirror image, measured on the
+    posed meshes reflected through y = 0 here (y negated, faces reversed), with Open3D alone: outside every part
+    the distance to the nearest triangle, inside minus the deepest penetration into a part holding the point (the
+    body's parts overlap: its distance is the minimum over parts; a closed part's inside by ray parity)."""
+    import open3d as o3d
+    import trimesh
+
     from redsdf.model.field import ExactField, MirroredField
 
     rng = np.random.default_rng(6)
     q = rng.uniform(tiago_self.chain.lower, tiago_self.chain.upper)
-    x = tiago_self.centre + rng.uniform(-0.6, 0.6, size=(500, 3))
+    x = tiago_self.centre * [1, -1, 1] + rng.uniform(-0.6, 0.6, size=(500, 3))  # around the mirror image
+    x = x.astype(np.float32).astype(np.float64)  # the field answers in float32
+    image = [trimesh.Trimesh(part.vertices * [1, -1, 1], part.faces[:, ::-1], process=False)
+             for part in tiago_self.posed(q).parts]
+    query = o3d.core.Tensor(x.astype(np.float32))
+    scene = _raycasting_scene(image)
+    expected = scene.compute_distance(query).numpy().astype(np.float64)
+    nearest = scene.compute_closest_points(query)["points"].numpy().astype(np.float64)
+    depth = np.zeros(len(x))
+    for part in image:
+        lower, upper = part.bounds
+        rows = np.flatnonzero(np.all((x >= lower) & (x <= upper), axis=1))
+        if len(rows):
+            signed = _raycasting_scene([part]).compute_signed_distance(query[rows]).numpy()
+            depth[rows] = np.maximum(depth[rows], -signed)
+    inside = depth > 0
+    expected[inside] = -depth[inside]
+    assert inside.sum() >= 5 and (np.abs(expected) < 0.05).sum() >= 50, "points inside and near the surface"
     d, g = MirroredField(ExactField(tiago_self)).distance(x, q)
-    d_direct, g_direct = tiago_self.exact((x * [1, -1, 1]).astype(np.float32).astype(np.float64), q)
-    assert_close(d, d_direct, 1e-6, "distance")
-    assert_close(g, g_direct * [1, -1, 1], 1e-5, "gradient (float32)")
+    assert_close(d, expected, 1e-5, "distance to the mirror image (float32)")
+    clear = ~inside & (expected > 1e-3)  # outside, away from the surface: the gradient points from the nearest point
+    away = (x - nearest)[clear] / expected[clear, None]
+    assert_close(g[clear], away, 2e-3, "gradient (Open3D computes in float32)")
 
 
 def test_range_fraction_narrows_the_configuration_space_around_the_reference(two_link_urdf):

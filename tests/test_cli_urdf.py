@@ -4,6 +4,7 @@ data, training, held-out evaluation and pictures with no code change; the human;
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,22 +42,69 @@ def test_eval_and_plot_take_held_out_configurations(ur5_model, tmp_path, capsys)
     assert code == 0 and "Over 2 configurations" in out
     code, _, _ = run(capsys, "eval", ur5_model, "--test-split", "--points", "600", "--json", tmp_path / "t.json")
     assert code == 0
-    test_configs = json.loads((tmp_path / "t.json").read_text())["configurations"]["count"]
-    assert test_configs >= 1  # one configuration of four held out by the 0.8 / 0.1 / 0.1 split
+    held_out = json.loads((tmp_path / "t.json").read_text())["configurations"]
+    # Four configurations split 0.8 / 0.1 / 0.1 by whole configurations: one for validation, one for test.
+    assert held_out["count"] == 1
+    configs = Dataset(ur5_model / "data").configs
+    assert np.any(np.all(np.isclose(configs, held_out["worst_q"], rtol=0, atol=1e-12), axis=1)), (
+        f"the evaluated configuration {held_out['worst_q']} is not one of the data's {configs.tolist()}")
     code, out, _ = run(capsys, "plot", ur5_model, "--out", tmp_path / "pictures", "--resolution", "24",
                        "--mesh-resolution", "24", "--q", "0.3", "-1.0", "1.2", "0", "0.5", "0")
     assert code == 0 and (tmp_path / "pictures" / "zero_level.png").exists()
 
 
+def _urdf_visual_vertices_at_zero(urdf: Path, package_root: Path) -> np.ndarray:
+    """(V, 3) metres: every visual mesh's vertices of a URDF with all joints at 0, in its base frame, by walking the
+    joint origins from the XML here (URDF: rpy is fixed-axis roll, pitch, yaw; the mesh scale applies first)."""
+    import xml.etree.ElementTree as ET
+
+    import trimesh
+
+    def origin(element) -> np.ndarray:
+        found = element.find("origin")
+        xyz = [float(v) for v in found.get("xyz", "0 0 0").split()] if found is not None else [0.0] * 3
+        rpy = [float(v) for v in found.get("rpy", "0 0 0").split()] if found is not None else [0.0] * 3
+        transform = trimesh.transformations.euler_matrix(*rpy, "sxyz")
+        transform[:3, 3] = xyz
+        return transform
+
+    robot = ET.parse(urdf).getroot()
+    joint_to = {j.find("child").get("link"): j for j in robot.findall("joint")}
+
+    def link_pose(link: str) -> np.ndarray:
+        joint = joint_to.get(link)
+        return np.eye(4) if joint is None else link_pose(joint.find("parent").get("link")) @ origin(joint)
+
+    vertices = []
+    for link in robot.findall("link"):
+        for visual in link.findall("visual"):
+            mesh_element = visual.find("geometry/mesh")
+            path = mesh_element.get("filename").replace("package://example-robot-data", str(package_root))
+            mesh = trimesh.load(path, force="mesh")
+            mesh.apply_scale([float(v) for v in mesh_element.get("scale", "1 1 1").split()])
+            vertices.append(trimesh.transform_points(mesh.vertices, link_pose(link.get("name")) @ origin(visual)))
+    return np.concatenate(vertices)
+
+
 def test_data_human_conditions_on_its_36_joints(tmp_path, capsys):
-    code, out, _ = run(capsys, "data", "human", "--out", tmp_path / "human", *TINY_DATA)
+    from redsdf.geometry.articulated import body_from_spec
+    from redsdf.geometry.bodies import example_robot_data_root
+
+    code, out, _ = run(capsys, "data", "human", "--out", tmp_path / "human", *TINY_DATA, "--configs", "1",
+                       "--points", "1000")
     assert code == 0, out
     dataset = Dataset(tmp_path / "human")
-    assert len(dataset.joint_names) == 36 and dataset.configs.shape == (3, 36)
+    assert len(dataset.joint_names) == 36 and dataset.configs.shape == (1, 36)
     assert dataset.meta["info"]["config"]["downsample"] == 0.1  # the authors' human settings
-    # z-up: the human stands along z, 1.79 m tall.
-    body = dataset.body
-    assert body["spec"]["up"] == "y"
+    # The URDF is built y-up, 1.79 m tall along its y; the data's body, turned z-up, stands 1.79 m along z.
+    root = example_robot_data_root()
+    urdf = _urdf_visual_vertices_at_zero(root / "robots" / "human_description" / "robots" / "human.urdf", root)
+    expected = urdf.max(axis=0) - urdf.min(axis=0)  # (3,) x, y (up), z extents
+    assert expected[1] == pytest.approx(1.787, abs=5e-4), "the URDF's height"
+    body = body_from_spec(dataset.body["spec"])
+    assert not body.default_q.any(), "the reference configuration is the zero pose"
+    lower, upper = body.posed(body.default_q).bounds
+    assert upper - lower == pytest.approx(expected[[0, 2, 1]], abs=1e-6), "z-up: height along z, depth along y"
 
 
 def test_bad_input_gives_one_line_errors(tmp_path, capsys, two_link_urdf):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from redsdf.cli import main
+from conftest import markdown_rows
 from redsdf.fitting.compare import VARIANTS, CompareConfig, train_config
 
 
@@ -21,7 +22,22 @@ def test_variants_change_only_what_they_name():
         CompareConfig(methods=("redsdf", "nope"))
 
 
+# The table's columns as a reader takes them from a report: (heading, value, format).
+COLUMNS = (("MAE < 3 cm (mm)", lambda r: r["near"]["mae_mm"], "{:.2f}"),
+           ("sign 3-10 mm", lambda r: 100 * r["sign_accuracy_by_distance"]["3-10mm"], "{:.1f} %"),
+           ("dangerous misses", lambda r: 100 * r["dangerous_misses"]["share"], "{:.2f} %"),
+           ("mean abs grad d < 3 cm", lambda r: r["near"]["gradient_norm_mean"], "{:.3f}"),
+           ("MAE 3-30 cm (mm)", lambda r: r["mid"]["mae_mm"], "{:.2f}"),
+           ("relative 1-3 r", lambda r: 100 * r["far_1_3r"]["relative_error"], "{:.2f} %"),
+           ("relative 3-5 r", lambda r: 100 * r["far_3_5r"]["relative_error"], "{:.2f} %"),
+           ("relative > 5 r", lambda r: 100 * r["far_over_5r"]["relative_error"], "{:.2f} %"))
+
+
 def test_compare_tiny_writes_table_grid_and_one_model_per_method(tmp_path, capsys):
+    """Every method on the same evaluation points, each row of the table its own report, and the one ranking a
+    barely trained comparison knows: DeepSDF's tanh bounds its distance by the body's radius r, so beyond 5 r from
+    the centre (true distance at least 4 r) its relative error is at least 3/4, while ReDSDF's blend hands the far
+    field to ||x - x_c||."""
     out = tmp_path / "cmp"
     methods = ["redsdf", "redsdf-paper", "redsdf-no-blend", "deepsdf", "ecomann"]
     code = main(["compare", "table", "--out", str(out), "--tiny", "--minutes", "0.02", "--quiet",
@@ -30,10 +46,20 @@ def test_compare_tiny_writes_table_grid_and_one_model_per_method(tmp_path, capsy
     reports = json.loads((out / "compare.json").read_text())
     assert list(reports) == methods
     for name in methods:
-        assert reports[name]["near"]["points"] > 0 and np.isfinite(reports[name]["far"]["relative_error"])
+        assert reports[name] == json.loads((out / name / "eval.json").read_text()), f"{name}: its own evaluation"
         assert (out / name / "model.json").exists() and (out / name / "pictures" / "slice_y.png").exists()
-    table = (out / "compare.md").read_text()
-    assert all(f"| {name} |" in table for name in methods)
+    for band in ("near", "mid", "far_1_3r", "far_3_5r", "far_over_5r"):
+        counts = {reports[m][band]["points"] for m in methods}
+        assert len(counts) == 1 and counts.pop() > 0, f"{band}: every method on the same points"
+    rows = markdown_rows((out / "compare.md").read_text())
+    assert list(rows) == methods
+    for name in methods:
+        expected = ["1", *(style.format(value(reports[name])) for _, value, style in COLUMNS)]
+        chamfer = reports[name].get("chamfer_mm")
+        expected.append("none" if chamfer is None else f"{chamfer:.2f}")
+        assert rows[name] == expected, name
+    assert reports["deepsdf"]["far_over_5r"]["relative_error"] >= 0.75
+    assert reports["redsdf"]["far_over_5r"]["relative_error"] < 0.75
     assert (out / "compare_grid.png").stat().st_size > 10_000
     # Each augmentation and labelling made its own data once; the ablations share ReDSDF's.
     assert sorted(p.name for p in (out / "data").iterdir()) == ["deepsdf", "ecomann", "redsdf",
@@ -47,11 +73,21 @@ def test_every_variant_has_a_valid_training_config():
 
 
 def test_compare_over_seeds_reports_mean_and_spread(tmp_path, capsys):
+    """Two seeds: two trainings on the same points, and each cell the mean +- the sample standard deviation of
+    their values."""
     out = tmp_path / "cmp"
     code = main(["compare", "table", "--out", str(out), "--tiny", "--minutes", "0.01", "--quiet",
                  "--methods", "redsdf", "--seeds", "0", "1"])
     assert code == 0, capsys.readouterr().err
     report = json.loads((out / "compare.json").read_text())["redsdf"]
-    assert [r["near"]["points"] > 0 for r in report["seeds"]] == [True, True]
-    assert (out / "redsdf" / "seed-0" / "model.json").exists() and (out / "redsdf" / "seed-1" / "model.json").exists()
-    assert "+-" in (out / "compare.md").read_text()
+    runs = report["seeds"]
+    assert len(runs) == 2 and runs[0]["near"]["points"] == runs[1]["near"]["points"] > 0
+    for k, run in enumerate(runs):
+        assert run == json.loads((out / "redsdf" / f"seed-{k}" / "eval.json").read_text())
+    assert runs[0]["near"]["mae_mm"] != runs[1]["near"]["mae_mm"], "another seed, another network"
+    cells = markdown_rows((out / "compare.md").read_text())["redsdf"]
+    assert cells[0] == "2"
+    for (heading, value, style), cell in zip(COLUMNS, cells[1:]):
+        values = [value(r) for r in runs]
+        mean, spread = np.mean(values), abs(values[0] - values[1]) / np.sqrt(2)  # the std of two, ddof 1
+        assert cell == style.format(mean).replace(" %", "") + " +- " + style.format(spread), heading

@@ -206,12 +206,26 @@ def test_cuda_and_cuda_graph_agree_with_autograd(name):
 
 
 def test_bench_command_times_every_method(tmp_path, capsys):
+    """The benchmark at one thread: its table prints the numbers of its JSON, and the fused query is not slower
+    than the autograd path it replaces (medians of calls timed in turn within the run; 1.5 times is generous: at
+    this size it is about a third of it)."""
     import json
 
     from test_cli import run
 
-    code, printed, _ = run(capsys, "bench", "--repeats", "2", "--threads", "1", "--hidden", "16", "--layers", "3",
+    code, printed, _ = run(capsys, "bench", "--repeats", "10", "--threads", "1", "--hidden", "16", "--layers", "3",
                            "--mesh", "table", "--json", tmp_path / "bench.json")
-    assert code == 0 and "| fast |" in printed and "| exact mesh |" in printed
+    assert code == 0
     result = json.loads((tmp_path / "bench.json").read_text())
-    assert result["latency"]["1"]["fast"]["median_ms"] > 0 and result["throughput"]["1"]["fast, value"] > 0
+    latency = result["latency"]["1"]
+    assert set(latency) == {"fast", "fast (eager)", "distance() (public, validated)", "autograd", "roofline",
+                            "exact mesh"}
+    roofline = latency["roofline"]["median_ms"]
+    for method, row in latency.items():
+        cells = [row["median_ms"], row["p99_ms"], row["cpu_median_ms"], row["median_ms"] / roofline]
+        line = f"| {method} | " + " | ".join(f"{c:.{3 if k < 3 else 2}f}" for k, c in enumerate(cells)) + " |"
+        assert line in printed, f"{method}: the table does not print its JSON numbers ({line})"
+    assert latency["fast"]["median_ms"] <= 1.5 * latency["autograd"]["median_ms"], latency
+    assert latency["fast"]["cpu_median_ms"] <= 1.5 * latency["autograd"]["cpu_median_ms"], latency
+    throughput = result["throughput"]["1"]
+    assert throughput["fast, value + gradient"] >= throughput["autograd, value + gradient"] / 1.5, throughput

@@ -10,7 +10,7 @@ import torch
 from redsdf.control.apf import Controller, Obstacle, RepulsionConfig
 from redsdf.model.primitives import BoxField
 from redsdf.motion import PickPlaceConfig, PickPlaceGenerator, write_clip
-from conftest import assert_close
+from conftest import assert_close, markdown_rows
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +39,6 @@ def test_box_field_is_exact():
 
 
 def test_moving_obstacle_is_posed_and_must_be_observed():
-    from redsdf.control.poi import PointsOfInterest
-
     class Kinematics:  # one point at the origin of a 1-dof robot that moves it along x
         joint_names = ("slide",)
 
@@ -67,56 +65,155 @@ def test_moving_obstacle_is_posed_and_must_be_observed():
     assert "not observed" in blind.reason and not blind.qdot.any()
 
 
-def test_person_in_pybullet_follows_the_clip(clip_file):
-    """Every link of the simulated person sits where the clip's kinematics put it."""
-    from redsdf.envs.hri import SharedWorkspaceEnv
+# A scripted scene for known outcomes: one target T for the right hand, 0.26 m from where it starts (0.471,
+# -0.667, 0.987), and a person standing still in the zero pose, its thorax's origin (0.223 m above the pelvis)
+# at T, so that T lies inside the person's chest; turned to face -y (yaw +pi/2) so that its arms, 0.21 m to
+# either side, stand clear of the robot's start. Its hands hang 0.46 m below T, out of reach of the path.
+TARGET = (0.62, -0.45, 1.0)
+THORAX = np.array([0.0, 0.0, 0.223])  # metres, the default human's body frame at q = 0
+
+
+def _standing_clip(joints: tuple[str, ...], root: np.ndarray):
+    """Two frames of the default human (its ``joints``) in its zero pose at ``root`` (4, 4)."""
+    from redsdf.motion.clip import Clip
+
+    return Clip(30.0, joints, np.zeros((2, len(joints))), np.repeat(root[None], 2, axis=0))
+
+
+def _person_at(position, yaw: float = np.pi / 2) -> np.ndarray:
+    """(4, 4) root pose of the default human, turned by ``yaw`` about z, its thorax at ``position`` (metres)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    root = np.eye(4)
+    root[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    root[:3, 3] = np.asarray(position) - root[:3, :3] @ THORAX
+    return root
+
+
+@pytest.fixture(scope="module")
+def human_joints(clip_file) -> tuple[str, ...]:
     from redsdf.motion import read_clip
 
-    env = SharedWorkspaceEnv()
-    try:
-        clip = read_clip(clip_file)
-        env.reset(0, clip)
-        for _ in range(40):
-            env.step(np.zeros(8))
-        frame = clip.frame_at(env.time_s)
-        expected = clip.root[frame].astype(np.float64) @ env.human_body.link_poses(clip.q[frame].astype(np.float64))[0]
-        for k, link in enumerate(env.human_body.link_names):
-            assert_close(env.human.link_frame(link), expected[k], 1e-5, link)
-    finally:
-        env.close()
+    return read_clip(clip_file).joint_names
 
 
-def test_episodes_run_and_record(clip_file):
-    """A few seconds of each kind of method: records with the table's metrics, the same clip and targets."""
+@pytest.fixture(scope="module")
+def scripted_clips(tmp_path_factory, human_joints):
+    """Episode seed 0 plays a person 3 m away, seed 1 the person around the target (``TARGET``)."""
+    folder = tmp_path_factory.mktemp("scripted")
+    return [write_clip(_standing_clip(human_joints, _person_at([3.0, 0.0, 1.28])), folder / "away.npz"),
+            write_clip(_standing_clip(human_joints, _person_at(TARGET)), folder / "in_the_way.npz")]
+
+
+@pytest.fixture(scope="module")
+def scripted_setup(scripted_clips) -> str:
+    """One target, ``TARGET``, per episode of 2 s; the clips of ``scripted_clips``."""
     from redsdf.envs.hri import SharedWorkspaceConfig
-    from redsdf.experiments.hri import HriExperimentConfig, _setup, format_table, run_episode, summarise
+    from redsdf.experiments.hri import HriExperimentConfig, _setup
 
-    config = HriExperimentConfig(episodes=1, methods=("none", "hands-task", "redsdf-cautious"),
-                                 task=SharedWorkspaceConfig(episode_s=2.0))
-    setup = _setup(config, {"files": [str(clip_file)]})
-    records = [run_episode(setup, method, 0, trace=(method == "none")) for method in config.methods]
-    for record in records:
-        assert record["steps"] == 120 or record["collision"]
-        assert 0 <= record["targets_reached"] <= 9 and record["clip"] == "walk"
-        assert record["faults"] == 0, record["first_fault"]
-        assert record["step_ms"] > record["distance_ms"] > 0
-    assert len(records[0]["trace"]["hand_error_m"]) == records[0]["steps"]
-    assert records[0]["trace"]["hand_error_m"][-1] < records[0]["trace"]["hand_error_m"][0]  # it reaches
+    task = SharedWorkspaceConfig(episode_s=2.0, targets=1, target_boxes=((TARGET, (0.0, 0.0, 0.0)),))
+    config = HriExperimentConfig(episodes=2, methods=("none", "hands-cautious", "redsdf-cautious"), task=task)
+    return _setup(config, {"files": [str(f) for f in scripted_clips]})
+
+
+def test_person_in_pybullet_follows_the_clip(clip_file, scripted_setup):
+    """Every link of the simulated person sits where the clip's kinematics put it."""
+    from redsdf.experiments.hri import _scene
+    from redsdf.motion import read_clip
+
+    env = _scene(scripted_setup)[0]  # the scripted episodes' simulation (each episode starts with a reset)
+    clip = read_clip(clip_file)
+    env.reset(0, clip)
+    for _ in range(40):
+        env.step(np.zeros(8))
+    frame = clip.frame_at(env.time_s)
+    expected = clip.root[frame].astype(np.float64) @ env.human_body.link_poses(clip.q[frame].astype(np.float64))[0]
+    for k, link in enumerate(env.human_body.link_names):
+        assert_close(env.human.link_frame(link), expected[k], 1e-5, link)
+
+
+def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
+    """The same target with the person away and in the way: without avoidance of the person the hand reaches it in
+    the first case and runs into the person's chest in the second; the hands-only baseline, whose spheres never
+    come within its reach, moves exactly as no avoidance; ReDSDF keeps the arm off the person for the whole
+    episode, and so cannot reach a target inside it."""
+    from redsdf.experiments.hri import _scene, format_table, run_episode, summarise
+
+    setup = scripted_setup
+    task = _scene(setup)[0].config
+    steps = task.steps
+    reached = run_episode(setup, "none", 0, trace=True)
+    assert reached["clip"] == "away" and not reached["collision"], reached["collision_detail"]
+    assert reached["targets_reached"] == 1 and reached["success"], "nothing in the way: the hand must reach T"
+    errors = np.array(reached["trace"]["hand_error_m"])
+    assert len(errors) == reached["steps"] < steps
+    held = task.success_steps
+    assert (errors[-held:] < task.success_radius).all() and errors[-held - 1] >= task.success_radius, (
+        f"the episode ends on the {held}th consecutive step within {task.success_radius} m: {errors[-held - 2:]}")
+    blocked = run_episode(setup, "none", 1)
+    assert blocked["clip"] == "in_the_way" and blocked["collision"] and blocked["targets_reached"] == 0
+    hit = blocked["collision_detail"]
+    assert hit["with"] == "human" and hit["links"][1] == "middle_thorax", hit
+    assert hit["time_s"] >= 0.1, f"the robot starts clear of the person and is driven into it: {hit}"
+    hands = run_episode(setup, "hands-cautious", 1)
+    same = ("steps", "collision", "collision_detail", "targets_reached", "smoothness")
+    assert {k: hands[k] for k in same} == {k: blocked[k] for k in same}, "the hand spheres never push"
+    avoided = run_episode(setup, "redsdf-cautious", 1)
+    assert not avoided["collision"], avoided["collision_detail"]
+    assert avoided["steps"] == steps and avoided["targets_reached"] == 0 and avoided["faults"] == 0
+    records = [reached, blocked, hands, avoided]
     table = format_table(summarise(records))
-    assert "# targets (of 9)" in table and "redsdf-cautious" in table
+    rows = markdown_rows(table)
+    assert table.splitlines()[0] == "| | none | hands-cautious | redsdf-cautious |"
+    assert rows["Episodes"] == ["2", "1", "1"]
+    assert rows["# collisions"] == ["1/2 (1 human)", "1/1 (1 human)", "0/1"]
+    # none: targets 1 and 0, mean 0.5 +- 1.96 s / sqrt(2) with s = sqrt(0.5): 0.98
+    assert rows["# targets (of 9)"] == ["0.50 ± 0.98", "0.00 ± 0.00", "0.00 ± 0.00"]
+    assert rows["All 9 reached"] == ["50.0 %", "0.0 %", "0.0 %"]
 
 
-def test_hri_command_end_to_end(tmp_path, capsys, clip_file):
+# The right hand starts 0.20 m from the nearest point of the first target box (0.53 to 0.67, -0.47 to -0.33,
+# 0.95 to 1.05 m) and a target is reached after 30 consecutive steps within 3 cm: in 30 steps (0.5 s) the hand
+# would have to be within 3 cm after its first, but the PID's 2 m/s cap moves it 3.3 cm a step at most.
+SHORT_S = 0.5
+
+
+def test_hri_command_end_to_end(tmp_path, capsys, scripted_clips, human_joints):
+    """Two clips: the person 3 m away (seed 0) and standing where the robot's hand starts (seed 1), where every
+    method touches the person on its first step. The table is what the records say."""
     from redsdf.cli import main
 
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    (clips / "a_away.npz").write_bytes(scripted_clips[0].read_bytes())
+    write_clip(_standing_clip(human_joints, _person_at([0.471, -0.667, 0.987])), clips / "b_at_the_hand.npz")
     out = tmp_path / "hri"
-    code = main(["hri", "--episodes", "1", "--methods", "none,redsdf-task", "--episode-seconds", "0.5",
-                 "--clips", str(clip_file.parent), "--out", str(out), "--workers", "1", "--quiet"])
+    code = main(["hri", "--episodes", "2", "--methods", "none,redsdf-task", "--episode-seconds", str(SHORT_S),
+                 "--clips", str(clips), "--out", str(out), "--workers", "1", "--quiet"])
     assert code == 0
     printed = capsys.readouterr().out
-    assert "# collisions" in printed and "redsdf-task" in printed
-    for name in ("episodes.jsonl", "episodes.csv", "table.md", "summary.json", "targets.png", "scene_level_set.png",
-                 "episode_strip.png"):
-        assert (out / name).is_file(), name
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    by_key = {(r["method"], r["seed"]): r for r in records}
+    assert sorted(by_key) == [("none", 0), ("none", 1), ("redsdf-task", 0), ("redsdf-task", 1)]
+    for method in ("none", "redsdf-task"):
+        away, touching = by_key[(method, 0)], by_key[(method, 1)]
+        assert away["clip"] == "a_away" and not away["collision"] and away["steps"] == 30, away
+        assert touching["clip"] == "b_at_the_hand" and touching["steps"] == 1, touching
+        assert touching["collision_detail"]["with"] == "human"
+        assert away["targets_reached"] == touching["targets_reached"] == 0
+    table = (out / "table.md").read_text()
+    assert printed.startswith(table), "the command prints the table it wrote"
+    rows = markdown_rows(table)
+    assert rows["Episodes"] == ["2", "2"] and rows["# collisions"] == ["1/2 (1 human)", "1/2 (1 human)"]
+    assert rows["# targets (of 9)"] == ["0.00 ± 0.00", "0.00 ± 0.00"] and rows["All 9 reached"] == ["0.0 %", "0.0 %"]
+    for k, method in enumerate(("none", "redsdf-task")):
+        # smoothness over the collision-free episode alone (seed 0): its value, an interval of 0 for one episode
+        assert rows["Smoothness"][k] == f"{by_key[(method, 0)]['smoothness']:.2f} ± 0.00"
+    summary = json.loads((out / "summary.json").read_text())["summary"]
+    assert summary["none"]["collisions_with"] == {"human": 1, "table": 0, "self": 0}
+    csv_rows = (out / "episodes.csv").read_text().splitlines()
+    assert len(csv_rows) == 5 and csv_rows[0].split(",")[:5] == ["method", "seed", "clip", "collision",
+                                                                 "targets_reached"]
+    for name in ("targets.png", "scene_level_set.png", "episode_strip.png"):
+        assert (out / name).stat().st_size > 10_000, name
     assert main(["hri", "--episodes", "1", "--methods", "bogus", "--out", str(tmp_path / "bad")]) == 2
     assert main(["hri", "--episodes", "1", "--clips", str(tmp_path / "nothing"), "--out", str(tmp_path / "b")]) == 2

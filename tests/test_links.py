@@ -180,11 +180,21 @@ def test_fit_urdf_kind_links_end_to_end(two_link_urdf, tmp_path, capsys):
     assert (out / "pictures" / "slice_z.png").stat().st_size > 0
     code, printed, _ = run(capsys, "eval", out, "--configs", "2", "--points", "600", "--json", tmp_path / "e.json")
     assert code == 0 and "Over 2 configurations" in printed
+    # The timing itself is benchmarks/two_kinds.py's (which kind is faster depends on the body); here: the table
+    # prints its JSON, on the points asked for.
     code, printed, _ = run(capsys, "bench", "--compare", out, "--repeats", "2", "--threads", "1", "--json",
                            tmp_path / "bench.json")
-    assert code == 0 and "| exact distance | ExactField |" in printed and "LinkField" in printed
-    timings = json.loads((tmp_path / "bench.json").read_text())["timings"]
-    assert all(row["median_ms"] > 0 for row in timings.values()) and len(timings) == 2
+    assert code == 0
+    result = json.loads((tmp_path / "bench.json").read_text())
+    assert result["body"] == "two_link" and result["points"] == 132 and result["kinds"] == {str(out): "LinkField"}
+    timings = result["timings"]
+    assert list(timings) == [str(out), "exact distance"]
+    exact = timings["exact distance"]["median_ms"]
+    for name, kind in ((str(out), "LinkField"), ("exact distance", "ExactField")):
+        row = timings[name]
+        line = (f"| {name} | {kind} | {row['median_ms']:.3f} | {row['p99_ms']:.3f} | {row['cpu_median_ms']:.3f} "
+                f"| {row['median_ms'] / exact:.2f} |")
+        assert line in printed, f"the table does not print its JSON numbers: {line}"
     code, _, err = run(capsys, "fit", "table", "--kind", "links", "--out", tmp_path / "t")
     assert_one_line_error(code, err, "--kind links")
 

@@ -49,23 +49,81 @@ def smpl_dir(tmp_path_factory):
     return _synthetic_smpl(tmp_path_factory.mktemp("smpl"))
 
 
+def _rest_joints() -> np.ndarray:
+    """(24, 3) metres: the joints ``_synthetic_smpl`` places, y-up (the same draws from the same seed)."""
+    rng = np.random.default_rng(0)
+    joints = np.zeros((24, 3))
+    for k in range(1, 24):
+        joints[k] = joints[PARENTS[k]] + rng.uniform(-0.25, 0.25, size=3) * [1, 1, 0.3]
+    return joints
+
+
+def _z_up(v: np.ndarray) -> np.ndarray:
+    """SMPL's y-up frame turned z-up by +90 degrees about x: (x, y, z) -> (x, -z, y)."""
+    return np.stack([v[..., 0], -v[..., 2], v[..., 1]], axis=-1)
+
+
+def _descendants(joint: int) -> list[int]:
+    """The joint and every joint below it in SMPL's tree."""
+    below = [joint]
+    for k in range(joint + 1, 24):
+        if PARENTS[k] in below:
+            below.append(k)
+    return below
+
+
 def test_smpl_body_poses_its_mesh_and_gives_exact_distance(smpl_dir):
+    """Each box is skinned rigidly to the joint at its centre, no shape or pose correctives: at rest the mesh is
+    the template turned z-up, bending a joint turns its box and those below it rigidly about the joint, and the
+    distance outside every box is the nearest cube's."""
     from redsdf.geometry.smpl import SmplBody, SmplSpec
 
     body = SmplBody(SmplSpec(str(smpl_dir)))
     assert body.dof == 69 and body.joint_names[:3] == ("left_hip_x", "left_hip_y", "left_hip_z")
-    rest, bent = body.vertices(body.default_q), body.vertices(np.r_[np.zeros(9), 0.4, 0, 0, np.zeros(57)])
-    assert_close(rest[:8].mean(axis=0), [0, 0, 0], 1e-6, "the pelvis box stays at the origin")
-    moved = np.abs(bent - rest).max(axis=1) > 1e-4
-    assert moved[8 * 4:8 * 5].all() and not moved[:8].any()  # the left knee's box moves, the pelvis does not
-    # The distance from a point above the pelvis box (z-up now) is known in closed form.
-    d, _ = body.exact(np.array([[0.0, 0.0, 0.5]]), body.default_q)
-    assert 0 < d[0] <= 0.5 - 0.03 + 1e-6
+    joints = _rest_joints()
+    cube = trimesh.creation.box(extents=(0.06, 0.06, 0.06)).vertices  # (8, 3), the order _synthetic_smpl used
+    rest_y_up = (joints[:, None] + cube[None]).reshape(-1, 3)  # (192, 3)
+    assert_close(body.vertices(body.default_q)[:192], _z_up(rest_y_up), 1e-6, "rest pose")
+    knee = 4  # SMPL's left knee; body_pose[9:12] is its axis-angle, in the pelvis' (= world) frame at rest
+    angle = 0.4
+    turn = trimesh.transformations.rotation_matrix(angle, [1, 0, 0])[:3, :3]
+    bent_y_up = rest_y_up.reshape(24, 8, 3).copy()
+    moving = _descendants(knee)
+    assert moving == [4, 7, 10], "knee, ankle, foot"
+    bent_y_up[moving] = (bent_y_up[moving] - joints[knee]) @ turn.T + joints[knee]
+    bent = body.vertices(np.r_[np.zeros(9), angle, 0, 0, np.zeros(57)])[:192]
+    assert_close(bent, _z_up(bent_y_up.reshape(-1, 3)), 1e-5, "knee bent 0.4 rad about x (float32 skinning)")
+    # Outside every cube the distance to the union is the nearest cube's: |max(|x - c| - 0.03, 0)|.
+    x = np.array([[0.0, 0.0, 0.5], [0.3, -0.2, 0.1], [-0.4, 0.1, -0.3]])
+    centres = _z_up(joints)
+    gap = np.maximum(np.abs(x[:, None] - centres[None]) - 0.03, 0.0)  # (3, 24, 3)
+    assert (gap.max(axis=2) > 0).all(), "the points lie outside every cube"
+    expected = np.linalg.norm(gap, axis=2).min(axis=1)
+    d, _ = body.exact(x, body.default_q)
+    assert_close(d, expected, 1e-6, "distance to the nearest cube")
     with pytest.raises(InputError, match="left_knee_x"):
         body.check_q(np.r_[np.zeros(9), 2.0, np.zeros(59)])
 
 
+def _posed_cubes(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (24, 3) metres and rotations (24, 3, 3) of the synthetic model's cubes in body pose q (69,), z-up:
+    SMPL's rigid skinning down its tree, each joint turned by its axis-angle in its parent's frame."""
+    joints = _rest_joints()
+    rotations, centres = [np.eye(3)], [joints[0]]
+    for k in range(1, 24):
+        axis_angle = q[3 * (k - 1):3 * k]
+        angle = np.linalg.norm(axis_angle)
+        local = (trimesh.transformations.rotation_matrix(angle, axis_angle / angle)[:3, :3] if angle > 0
+                 else np.eye(3))
+        parent = PARENTS[k]
+        centres.append(centres[parent] + rotations[parent] @ (joints[k] - joints[parent]))
+        rotations.append(rotations[parent] @ local)
+    z_up = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])[:3, :3]
+    return np.array(centres) @ z_up.T, z_up @ np.array(rotations)
+
+
 def test_data_human_with_smpl_files(smpl_dir, tmp_path, capsys):
+    """Every surface point of the data lies on a face of one of the 24 cubes, posed by hand at its configuration."""
     from redsdf.data.dataset import Dataset
 
     code, out, err = run(capsys, "data", "human", "--smpl", smpl_dir, "--out", tmp_path / "data", "--configs", "2",
@@ -73,6 +131,16 @@ def test_data_human_with_smpl_files(smpl_dir, tmp_path, capsys):
     assert code == 0, err
     dataset = Dataset(tmp_path / "data")
     assert dataset.configs.shape == (2, 69) and dataset.body["kind"] == "smpl"
+    distance, config = dataset.column("distance"), dataset.column("config")
+    x = dataset.column("x").astype(np.float64)
+    surface = distance == 0
+    for c, q in enumerate(dataset.configs):
+        mine = x[surface & (config == c)]
+        assert len(mine) >= 20, f"configuration {c}: {len(mine)} surface points"
+        centres, rotations = _posed_cubes(q)
+        local = np.einsum("kji,nkj->nki", rotations, mine[:, None] - centres[None])  # (N, 24, 3) in each cube
+        off_faces = np.abs(np.abs(local).max(axis=2) - 0.03).min(axis=1)  # 0 on a face of the nearest cube
+        assert off_faces.max() < 2e-5, f"configuration {c}: a point {off_faces.max():.2g} m off every cube"
 
 
 def test_amass_clips_feed_the_smpl_body(smpl_dir, tmp_path, capsys):

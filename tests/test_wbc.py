@@ -10,15 +10,23 @@ from redsdf.envs.wbc import HANDS, JOINTS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import METHODS, parse_method
 from redsdf.experiments.runner import choose_presets
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, _setup, run_episode, run_experiment, summarise
+from conftest import markdown_rows
 
 TIMINGS = ("distance_ms", "step_ms")
+SHORT_S = 0.25  # seconds: the resumed experiment's and the command's episodes, one set-up (one simulation) for both
+
+
+def _short_setup() -> str:
+    return _setup(WholeBodyExperimentConfig(episodes=1, task=WholeBodyTaskConfig(episode_s=SHORT_S)))
 
 
 @pytest.fixture(scope="module")
-def env():
-    env = WholeBodyEnv()
-    yield env
-    env.close()
+def env() -> WholeBodyEnv:
+    """The simulation the resumed experiment and the command run their episodes in (an experiment makes one per
+    set-up and keeps it; every episode starts with a reset): built once for the module."""
+    from redsdf.experiments.wbc import _scene
+
+    return _scene(_short_setup())[0]
 
 
 def test_only_adjacent_and_rigidly_joined_links_are_exempt(env):
@@ -60,19 +68,9 @@ def test_a_collision_ends_the_episode_with_the_links_named(env):
     assert all(c.depth >= 0 for c in result.contacts)
 
 
-def test_an_episode_moves_both_hands_towards_their_targets():
-    config = WholeBodyExperimentConfig(episodes=1, methods=("redsdf-task",),
-                                       task=WholeBodyTaskConfig(episode_s=3.0))
-    record = run_episode(_setup(config), "redsdf-task", 3, trace=True)
-    errors = np.array(record["trace"]["hand_error_m"])
-    assert record["faults"] == 0, record["first_fault"]
-    assert (errors[-1] < errors[0] - 0.05).all(), f"hands did not approach their targets: {errors[0]} -> {errors[-1]}"
-    assert np.isfinite(record["trace"]["nearest_m"]).all() and record["distance_ms"] > 0
-
-
 def test_a_resumed_experiment_equals_an_uninterrupted_one(tmp_path):
     config = WholeBodyExperimentConfig(episodes=2, methods=("none", "spheres-task"),
-                                       task=WholeBodyTaskConfig(episode_s=0.5))
+                                       task=WholeBodyTaskConfig(episode_s=SHORT_S))
     whole = run_experiment(config, tmp_path / "whole", workers=1, progress=False)
     assert [(r["method"], r["seed"]) for r in whole] == [("none", 0), ("spheres-task", 0), ("none", 1),
                                                          ("spheres-task", 1)]
@@ -120,28 +118,41 @@ def test_every_method_parses_and_a_wrong_one_is_named():
         parse_method("spheres-task+margin")
 
 
-def test_a_margin_method_queries_its_obstacles_conservatively():
-    from redsdf.experiments.methods import WholeBodyControllers
-    from redsdf.geometry.articulated import load_articulated
-
-    builder = WholeBodyControllers(load_articulated("tiago"), 1 / 60, model="tiago-self-links")
-    plain, careful = builder.controller("redsdf-cautious"), builder.controller("redsdf-cautious+margin")
-    assert [o.conservative for o in plain.obstacles] == [False, False]
-    assert [o.conservative for o in careful.obstacles] == [True, True]
-    margin = careful.obstacles[0].field.safety_margin
-    assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
+def _mean_and_interval(values) -> str:
+    """"mean ± half-width" of a 95 % normal interval, as the tables print it."""
+    values = np.asarray(values, dtype=float)
+    return f"{values.mean():.2f} ± {1.96 * values.std(ddof=1) / np.sqrt(len(values)):.2f}"
 
 
-def test_wbc_command_end_to_end(tmp_path, capsys):
+def test_wbc_command_end_to_end(tmp_path, capsys, env):
+    """Two seeds of two methods: the episodes ran on the seeded targets, and every number of the table is the one
+    its records give (success, collisions, final error and reach time as mean ± 1.96 s / sqrt(n))."""
     out = tmp_path / "wbc"
-    code = main(["wbc", "--episodes", "1", "--methods", "none,redsdf-cautious", "--episode-seconds", "0.5",
+    code = main(["wbc", "--episodes", "2", "--methods", "none,redsdf-cautious", "--episode-seconds", str(SHORT_S),
                  "--workers", "1", "--quiet", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
-    assert "| Success rate |" in printed and "redsdf-cautious" in printed
-    for name in ("episodes.jsonl", "episodes.csv", "table.md", "summary.json", "distributions.png",
-                 "nearest_distance.png", "episode_strip.png"):
-        assert (out / name).stat().st_size > 0, name
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert sorted((r["method"], r["seed"]) for r in records) == [("none", 0), ("none", 1), ("redsdf-cautious", 0),
+                                                                 ("redsdf-cautious", 1)]
+    for r in records:
+        assert r["targets"] == {side: list(t) for side, t in env.sample_targets(r["seed"]).items()}
+        assert r["success"] == (not r["collision"] and max(r["final_error_per_hand_m"].values()) < 0.03)
+        assert r["final_error_m"] == pytest.approx(np.mean(list(r["final_error_per_hand_m"].values())), abs=1e-12)
+    table = (out / "table.md").read_text()
+    assert printed.startswith(table), "the command prints the table it wrote"
+    rows = markdown_rows(table)
+    for k, method in enumerate(("none", "redsdf-cautious")):
+        mine = [r for r in records if r["method"] == method]
+        assert rows["Episodes"][k] == "2"
+        assert rows["Success rate"][k] == f"{100 * np.mean([r['success'] for r in mine]):.1f} %"
+        assert rows["# collisions"][k] == f"{sum(r['collision'] for r in mine)}/2"
+        assert rows["Final err. (cm)"][k] == _mean_and_interval([100 * r["final_error_m"] for r in mine])
+        assert rows["Reach time (s)"][k] == _mean_and_interval([r["reach_time_s"] for r in mine])
+    csv = (out / "episodes.csv").read_text().splitlines()
+    assert csv[0].startswith("method,seed,success,collision,final_error_m") and len(csv) == 1 + len(records)
+    for name in ("distributions.png", "nearest_distance.png", "episode_strip.png"):
+        assert (out / name).stat().st_size > 10_000, name
     assert main(["wbc", "--episodes", "1", "--methods", "bogus", "--out", str(tmp_path / "bad")]) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and "unknown method 'bogus'" in error[0]
@@ -164,3 +175,48 @@ def test_simulated_contacts_agree_with_the_exact_mesh_check(env):
     assert sum(a == b for a, b in verdicts) >= 22, verdicts
     assert sum(b for _, b in verdicts) >= 3, "the sample must hold some collisions to compare"
 
+
+# A scripted whole-body scene. From START_ARM (both arms alike, the first joint turned 0.7 rad inwards) the hands
+# stand at (0.647, +-0.211, 0.7065) m, mirror images of each other through y = 0 (to 2 mm: TIAGo++'s URDF is
+# not quite symmetric), touching nothing.
+START_ARM = (0.7, 0.0, np.pi / 2, np.pi / 2, 0.0, 0.0, 0.0)
+
+
+def _scripted(episode_s: float, x: float, y_left: float, z: float, model: str) -> str:
+    """The set-up of episodes whose targets are fixed: left hand (x, y_left, z), right hand (x, -y_left, z)."""
+    task = WholeBodyTaskConfig(episode_s=episode_s, start_arm=START_ARM, target_x=(x, x), target_z=(z, z),
+                               target_y={"left": (y_left, y_left), "right": (-y_left, -y_left)})
+    return _setup(WholeBodyExperimentConfig(episodes=1, methods=("none",), task=task, model=model))
+
+
+CROSSING_S = 0.75
+CROSSING = _scripted(CROSSING_S, 0.6, -0.1, 0.75, model="tiago-self-links")
+
+
+def test_crossing_hands_collide_without_avoidance_and_not_with_it():
+    """Each hand's target lies 0.1 m beyond the middle plane on the other hand's side, mirror images of each other:
+    the two hands move as mirror images and so meet on the plane y = 0. Without avoidance the palms touch there;
+    with ReDSDF (the per-link self-collision model, cautious preset) the arms keep apart for the whole episode."""
+    setup = CROSSING
+    steps = WholeBodyTaskConfig(episode_s=CROSSING_S).steps
+    crossing = run_episode(setup, "none", 0, trace=True)
+    assert crossing["collision"], "the hands must meet"
+    hit = crossing["collision_detail"]
+    assert hit["links"] == ["hand_left_palm_link", "hand_right_palm_link"] and hit["time_s"] < 0.6, hit
+    errors = np.array(crossing["trace"]["hand_error_m"])
+    assert np.abs(errors[:, 0] - errors[:, 1]).max() < 0.01, "the hands move as mirror images"
+    kept_apart = run_episode(setup, "redsdf-cautious", 0, trace=True)
+    assert not kept_apart["collision"] and kept_apart["steps"] == steps, kept_apart["collision_detail"]
+    assert not kept_apart["success"] and kept_apart["faults"] == 0
+    assert min(kept_apart["trace"]["nearest_m"]) > 0, "no point of interest read a distance inside the other arm"
+
+
+def test_a_margin_method_queries_its_obstacles_conservatively():
+    from redsdf.experiments.wbc import _scene
+
+    builder = _scene(CROSSING)[1]  # its controllers' builder, the per-link model loaded for the crossing
+    plain, careful = builder.controller("redsdf-cautious"), builder.controller("redsdf-cautious+margin")
+    assert [o.conservative for o in plain.obstacles] == [False, False]
+    assert [o.conservative for o in careful.obstacles] == [True, True]
+    margin = careful.obstacles[0].field.safety_margin
+    assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
