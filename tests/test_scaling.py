@@ -157,7 +157,7 @@ def test_the_fitter_recovers_a_persons_size_from_their_keypoints(human, height):
     person = load_human(height)
     q, root, t = swinging_arms(person, peak_speed=2.0, seconds=1.0)
     truth = BodyPoints.landmarks(person, landmarks_for(COCO, "coco17")).at(q, root)
-    fitter = KeypointFitter(human, COCO, "coco17", KeypointFitConfig(frame_budget_s=1.0))
+    fitter = KeypointFitter(human, COCO, "coco17", KeypointFitConfig(frame_budget_s=None))
     track = fitter.track(Keypoints(COCO, truth, np.ones(truth.shape[:2]), t))
     scale, _ = fitter.size
     assert abs(scale / person.spec.scale - 1) < 0.03, f"{height} m: scale {scale:.4f}, truth {person.spec.scale:.4f}"
@@ -171,7 +171,7 @@ def test_per_segment_sizes_find_longer_legs(human):
     person = load_human(1.75, LONG_LEGS)
     q, root, t = swinging_arms(person, peak_speed=2.0, seconds=1.0)
     truth = BodyPoints.landmarks(person, landmarks_for(COCO, "coco17")).at(q, root)
-    fitter = KeypointFitter(human, COCO, "coco17", KeypointFitConfig(size="segments", frame_budget_s=1.0))
+    fitter = KeypointFitter(human, COCO, "coco17", KeypointFitConfig(size="segments", frame_budget_s=None))
     fitter.track(Keypoints(COCO, truth, np.ones(truth.shape[:2]), t))
     scale, segments = fitter.size
     for link in ("left_upperleg", "right_upperarm"):
@@ -188,7 +188,7 @@ def test_the_fit_keeps_up_with_a_hand_at_5_m_per_s(human):
     quadratic smoothing towards the last frame) lags it: 12.5 mm mean, 39.4 mm p95, 200.6 mm at most. The frame
     budget is raised so that the outcome does not hang on how busy the machine is (docs/body-size.md times it)."""
     q, root, t = swinging_arms(human, peak_speed=5.0)
-    fitter = KeypointFitter(human, COCO, "coco17", KeypointFitConfig(frame_budget_s=1.0))
+    fitter = KeypointFitter(human, COCO, "coco17", KeypointFitConfig(frame_budget_s=None))
     truth = fitter.landmark_positions(q, root)
     keypoints = Keypoints(COCO, truth, np.ones(truth.shape[:2]), t)
     track = fitter.track(keypoints)

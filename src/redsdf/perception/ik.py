@@ -56,8 +56,9 @@ class KeypointFitConfig:
     # False: exactly ``warm_iterations`` (the fitter's first behaviour, one iteration: it lags fast motion)
     warm_iterations: int = 1  # with converge False: iterations of every tracked frame
     max_warm_iterations: int = 20  # with converge: at most this many
-    frame_budget_s: float = 0.025  # with converge: no new iteration starts after this long on a frame (a
-    # tracker at 30 Hz leaves 33 ms; an iteration of the 36-joint human takes 1 to 2 ms on one core here)
+    frame_budget_s: float | None = 0.025  # with converge: no new iteration starts after this long on a frame (a
+    # tracker at 30 Hz leaves 33 ms; an iteration of the 36-joint human takes 1 to 2 ms on one core here); None:
+    # no time limit, only ``max_warm_iterations`` (simulations, whose outcome must not depend on the machine's load)
     tolerance: float = 1e-4  # stop when no problem's step is longer (radians and metres)
     cost_tolerance: float = 1e-3  # with converge: stop when an accepted step lowers the cost by less than this
     # share of it
@@ -82,7 +83,7 @@ class KeypointFitConfig:
             raise ValueError("huber, posture_weight, smoothing and segment_prior must not be negative")
         if self.size not in SIZES:
             raise ValueError(f"size must be one of {', '.join(SIZES)}, got '{self.size}'")
-        if self.size_frames < 1 or self.frame_budget_s <= 0:
+        if self.size_frames < 1 or (self.frame_budget_s is not None and self.frame_budget_s <= 0):
             raise ValueError(f"need size_frames >= 1 and frame_budget_s > 0, got {self.size_frames} and "
                              f"{self.frame_budget_s}")
 
@@ -306,7 +307,7 @@ class KeypointFitter:
         rotations (B, 3, 3), translations (B, 3) and the residuals (B, K) metres, NaN where a keypoint was not
         used."""
         c = self.config
-        deadline = time.perf_counter() + c.frame_budget_s if converge else np.inf
+        deadline = time.perf_counter() + c.frame_budget_s if converge and c.frame_budget_s is not None else np.inf
         q, rotation, translation = self._initial(y, weights) if start is None else (t.clone() for t in start)
         count, dof = q.shape
         posture = torch.zeros(count, 6 + dof, dtype=torch.float64)

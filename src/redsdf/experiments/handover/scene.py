@@ -29,10 +29,11 @@ class HandoverExperimentConfig:
     task: HandoverConfig = field(default_factory=HandoverConfig)
     motion: HandoverMotionConfig = field(default_factory=HandoverMotionConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    fit: KeypointFitConfig = field(default_factory=KeypointFitConfig)
+    fit: KeypointFitConfig = field(default_factory=lambda: KeypointFitConfig(frame_budget_s=None))  # iterations
+    # capped by count, not time: an episode must come out the same on a loaded machine (its times are still timed)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     keep_out: float = 0.20  # the level set of the person's field no point of interest enters (paper Fig. 1)
-    estimate_margin: float = 0.03  # added to it: the keypoint estimate's error at this tracker's noise (README)
+    estimate_margin: float = 0.03  # added to it: the keypoint estimate's error at this tracker's noise (docs/perception.md)
     final_keep_out: float = 0.05  # the arm's points (not the gripper's) during the final approach
     gripper_clearance: float = 0.0  # the gripper's points during the final approach: touch-free only
     repulsion: RepulsionConfig = field(default_factory=lambda: RepulsionConfig(kappa=0.10, v_bar=1.5))  # the
