@@ -213,7 +213,7 @@ def test_bench_command_times_every_method(tmp_path, capsys):
 
     from test_cli import run
 
-    code, printed, _ = run(capsys, "bench", "--repeats", "10", "--threads", "1", "--hidden", "16", "--layers", "3",
+    code, printed, _ = run(capsys, "bench", "--repeats", "5", "--threads", "1", "--hidden", "16", "--layers", "3",
                            "--mesh", "table", "--json", tmp_path / "bench.json")
     assert code == 0
     result = json.loads((tmp_path / "bench.json").read_text())
