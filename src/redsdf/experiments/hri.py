@@ -26,7 +26,9 @@ from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
 from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field
 from redsdf.experiments.methods import parse_method as parse_presets
-from redsdf.experiments.runner import control_metrics, control_rows, markdown_table, mean_ci, plus_minus, run_episodes
+from redsdf.experiments.methods import resolved_methods
+from redsdf.experiments.runner import (control_metrics, control_rows, identity, markdown_table, mean_ci, plus_minus,
+                                      run_episodes)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -169,11 +171,13 @@ def _controller(setup: str, method: str) -> Controller:
 
 def _setup(config: HriExperimentConfig, clips: dict) -> str:
     """The set-up every episode of an experiment shares, as a JSON string: the task, the points, the models and
-    where the clips come from (``prepare_clips``), but not the number of episodes, so a run can grow."""
+    where the clips come from (``prepare_clips``), the code's and the models' identity (``runner.identity``), but
+    not the methods or the number of episodes, so a run can grow."""
     values = config.to_dict()
     kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "human_fallback", "threads", "seed",
                                    "combine")}
-    return json.dumps({**kept, "clips": clips}, sort_keys=True)
+    models = {"self": config.self_model, "human": config.human_model, "fallback": config.human_fallback or ""}
+    return json.dumps({**kept, "clips": clips, "identity": identity(models)}, sort_keys=True)
 
 
 def episode_clip(setup: str, seed: int) -> tuple[str, Clip, Clamped]:
@@ -268,7 +272,8 @@ def run_experiment(config: HriExperimentConfig, out: str | os.PathLike, workers:
     workers = workers or os.cpu_count() or 1
     setup = _setup(config, prepare_clips(config, out, workers, progress))
     seeds = list(range(config.seed, config.seed + config.episodes))
-    return run_episodes(run_episode, setup, config.methods, seeds, out, workers, ray_address, progress)
+    return run_episodes(run_episode, setup, config.methods, seeds, out, workers, ray_address, progress,
+                        definitions=resolved_methods(config.methods, parse_method))
 
 
 def summarise(records: list[dict]) -> dict[str, dict]:

@@ -16,7 +16,8 @@ model's measured safety margin subtracted (``Obstacle.conservative``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
+from typing import Callable
 
 import numpy as np
 
@@ -84,6 +85,17 @@ def parse_method(method: str, presets: dict[str, dict[str, RepulsionConfig]] | N
     names = ("none",) + tuple(f"{d}-{p}" for d in presets for p in presets[d])
     raise ValueError(f"unknown method '{method}'; methods are {', '.join(names)}, or DISTANCE:KAPPA:V_BAR with "
                      f"DISTANCE one of {', '.join(presets)}")
+
+
+def resolved_methods(methods, parse: Callable = parse_method) -> dict[str, dict]:
+    """Each method's distance model, repulsion (kappa m, v_bar m/s) and conservative query as ``parse`` resolves
+    it: what a run folder keeps, so that a preset changed later cannot mix with its episodes."""
+    resolved = {}
+    for method in methods:
+        distance, repulsion = parse(method)
+        resolved[method] = {"distance": distance, "repulsion": None if repulsion is None else asdict(repulsion),
+                            "conservative": split_margin(method)[1]}
+    return resolved
 
 
 class WholeBodyControllers:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
-from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method, split_margin
+from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method, resolved_methods
 from redsdf.experiments.runner import (control_metrics, control_rows, identity, markdown_table, mean_ci, plus_minus,
                                       run_episodes)
 
@@ -64,12 +64,6 @@ def _setup(config: WholeBodyExperimentConfig) -> str:
     model = config.model if isinstance(config.model, str) else ""
     return json.dumps({**kept, "identity": identity({"model": model})}, sort_keys=True)
 
-
-def _definitions(methods) -> dict[str, dict]:
-    """Each method's distance model and repulsion (kappa m, v_bar m/s) as run, for the run folder."""
-    resolved = {m: parse_method(m) for m in methods}
-    return {m: {"distance": d, "repulsion": None if r is None else asdict(r), "conservative": split_margin(m)[1]}
-            for m, (d, r) in resolved.items()}
 
 
 def run_episode(setup: str, method: str, seed: int, trace: bool = False, observer=None) -> dict:
@@ -140,7 +134,7 @@ def run_experiment(config: WholeBodyExperimentConfig, out: str | os.PathLike, wo
     Returns the records of all episodes, in (seed, method) order."""
     seeds = list(range(config.seed, config.seed + config.episodes))
     return run_episodes(run_episode, _setup(config), config.methods, seeds, out, workers, ray_address, progress,
-                        definitions=_definitions(config.methods))
+                        definitions=resolved_methods(config.methods, parse_method))
 
 
 def summarise(records: list[dict]) -> dict[str, dict]:

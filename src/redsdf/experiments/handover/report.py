@@ -39,14 +39,18 @@ def _config(setup: str) -> HandoverExperimentConfig:
         fit=KeypointFitConfig(**values.pop("fit")), watchdog=WatchdogConfig(**values.pop("watchdog")),
         repulsion=RepulsionConfig(**values.pop("repulsion")), close_repulsion=RepulsionConfig(**values.pop(
             "close_repulsion")), self_repulsion=RepulsionConfig(**values.pop("self_repulsion")),
-        poi=PoIConfig(**values.pop("poi")), **values)
+        poi=PoIConfig(**values.pop("poi")), **{k: v for k, v in values.items() if k != "identity"})
 
 
 def _setup(config: HandoverExperimentConfig) -> str:
-    """What every episode shares, as a JSON string: all of the config but the seeds and their number."""
+    """What every episode shares, as a JSON string: all of the config but the seeds and their number, and the
+    code's and the models' identity (``runner.identity``)."""
+    from redsdf.experiments.runner import identity
+
     values = config.to_dict()
     values.pop("seed"), values.pop("episodes")
-    return json.dumps(values, sort_keys=True)
+    models = {"human": config.human_model, "self": config.self_model}
+    return json.dumps({**values, "identity": identity(models)}, sort_keys=True)
 
 
 def handover_episode(setup: str, method: str, seed: int, trace: bool) -> dict:
