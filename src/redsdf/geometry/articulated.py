@@ -1,5 +1,9 @@
 """Articulated bodies: link meshes moved by a kinematic chain, their exact distance, self-collision, and
-configuration sampling."""
+configuration sampling.
+
+Near 500 lines because a body's building (presets, hulls, rigid groups, scaling) and its posed exact distance
+share one cached set of link meshes; the chain's own mathematics lives in ``geometry.kinematics``.
+"""
 
 from __future__ import annotations
 

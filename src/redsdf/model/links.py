@@ -28,7 +28,8 @@ group (the closed-form point Jacobians of the chain). With ``smooth`` > 0 the mi
 
 Peers: RDF (Li et al. 2023, Bernstein polynomials per link), RNDF (ICRA 2025, per-link network outputs).
 
-Its length is the query's: pruning, the stacked pass, the far-field hand-over and the q-gradient belong together.
+Its length is the query's: pruning, the stacked pass, the far-field hand-over and the q-gradient belong together,
+and the kind's own checkpoint format and scaling sit beside them so that the format knows no other module.
 """
 
 from __future__ import annotations
