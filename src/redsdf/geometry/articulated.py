@@ -48,6 +48,8 @@ class ArticulatedBody(Reach):
     def __init__(self, spec: BodySpec):
         self.spec = spec
         parsed = parse_urdf(resolve_urdf(spec.urdf))
+        self._joint_above = {j.child: j for j in parsed.joints}  # every URDF joint by its child link, for frames
+        # fixed below the chain (``frame_offset``): parsing the URDF again costs a second per call
         full = Chain(parsed.joints, ())
         removed = set()
         for link in match_names(spec.exclude, full.link_names, "link"):
@@ -140,10 +142,9 @@ class ArticulatedBody(Reach):
     def frame_offset(self, frame: str) -> tuple[str, np.ndarray]:
         """A URDF link rigidly fixed below a link of the chain (a grasping frame): that chain link, and the frame's
         origin (3,) metres in it. InputError if no fixed joints lead from the frame to the chain."""
-        joints = {j.child: j for j in parse_urdf(resolve_urdf(self.spec.urdf)).joints}
         offset, link = np.eye(4), frame
         while link not in self.chain.link_index:
-            joint = joints.get(link)
+            joint = self._joint_above.get(link)
             if joint is None or joint.type != "fixed":
                 raise InputError(f"frame '{frame}' is not fixed to a link of body '{self.name}'")
             offset, link = joint.origin @ offset, joint.parent
