@@ -23,8 +23,14 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/redsdf fit table --out runs/table-minute --budget minute
 
+# The pybullet episodes run in a pytest process of their own: after every other test in one long process, a
+# native crash (segmentation fault) hit the whole-body tests twice, which pass alone and after the other
+# simulation tests; its cause is not yet found.
+SIMULATION_TESTS := tests/test_contacts.py tests/test_handover.py tests/test_hri.py tests/test_wbc.py
+
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(addprefix --ignore=,$(SIMULATION_TESTS))
+	$(BIN)/python -m pytest $(SIMULATION_TESTS)
 
 bench: $(STAMP)
 	mkdir -p runs
