@@ -23,14 +23,16 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/redsdf fit table --out runs/table-minute --budget minute
 
-# The pybullet episodes run in a pytest process of their own: after every other test in one long process, a
-# native crash (segmentation fault) hit the whole-body tests twice, which pass alone and after the other
-# simulation tests; its cause is not yet found.
-SIMULATION_TESTS := tests/test_contacts.py tests/test_handover.py tests/test_hri.py tests/test_wbc.py
+# The suite runs in four pytest processes of about 100 tests each: in one process, a native crash (segmentation
+# fault) came after about 320 tests, in whichever test ran then (twice in the whole-body tests, once in the
+# scaling tests), while every file passes in a shorter run; its cause is not yet found.
+TEST_FILES := $(sort $(wildcard tests/test_*.py))
 
 test: $(STAMP)
-	$(BIN)/python -m pytest $(addprefix --ignore=,$(SIMULATION_TESTS))
-	$(BIN)/python -m pytest $(SIMULATION_TESTS)
+	$(BIN)/python -m pytest $(wordlist 1,9,$(TEST_FILES))
+	$(BIN)/python -m pytest $(wordlist 10,18,$(TEST_FILES))
+	$(BIN)/python -m pytest $(wordlist 19,27,$(TEST_FILES))
+	$(BIN)/python -m pytest $(wordlist 28,999,$(TEST_FILES))
 
 bench: $(STAMP)
 	mkdir -p runs
