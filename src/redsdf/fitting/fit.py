@@ -38,7 +38,7 @@ class FitConfig:
 def budget(name: str) -> FitConfig:
     """Named budgets, in training steps so that every machine trains the same model: ``tiny`` (6 steps, for
     tests), ``minute`` (3,700 steps of a 128-wide network, 48 s on one core here), ``default`` (12,000 steps of
-    the 256-wide network; the shipped table took 19 minutes here) and ``hour`` (24,000 steps, twice that).
+    the 256-wide network; the shipped table's 11,800 took 19 minutes here) and ``hour`` (24,000 steps, twice that).
     Data, evaluation and pictures come on top. ``train_minutes`` plans the epochs by this machine's speed instead.
     """
     presets = {

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from redsdf.errors import InputError
-from redsdf.perception.ik import _pose, _rodrigues, _vee
+from redsdf.perception.points import _pose, _rodrigues, _vee
 
 
 @dataclass
