@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from redsdf.control.separation import BodyMotion, SeparationConfig, approach
 from redsdf.model.field import Field
 
 log = logging.getLogger(__name__)
@@ -117,7 +118,9 @@ class Obstacle:
     minus its measured safety margin (``Field.safety_margin``: for a learned field, the margin below which the true
     distance lies for 99.9 % of points near the body), so that the push starts that much earlier. A ``moving`` obstacle is something else
     than the robot (a person): its configuration (the field's q) and its pose come with every step
-    (``Controller.step(..., observed=...)``), and ``joints`` stays empty.
+    (``Controller.step(..., observed=...)``), and ``joints`` stays empty. A moving obstacle with a ``separation``
+    is kept at a protective separation distance that grows with its approach speed and the robot's
+    (``control.separation``): it must then be observed with its motion too.
     """
 
     name: str
@@ -129,6 +132,7 @@ class Obstacle:
     repulsion: RepulsionConfig | None = None
     moving: bool = False
     conservative: bool = False
+    separation: SeparationConfig | None = None
 
 
 @dataclass
@@ -143,6 +147,9 @@ class ControlStep:
     scale: float = 1.0  # the common factor of rescale_to_limits
     obstacle_ms: dict[str, float] = field(default_factory=dict)  # wall time of each obstacle's query
     nearest: dict[str, float] = field(default_factory=dict)  # metres: the smallest distance read per obstacle
+    speed_scale: float = 1.0  # the factor speed and separation monitoring put on the attraction (1: none)
+    approach: dict[str, float] = field(default_factory=dict)  # m/s: a moving obstacle's fastest approach to a
+    # point of interest (obstacles with a separation only)
 
 
 class Controller:
@@ -186,12 +193,14 @@ class Controller:
             self.weights = np.where(finite, self.max_speed / self.max_speed[finite].max(), 1.0)
         self.pids = {hand: PID(pid or PIDConfig()) for hand in self.hands}
         self._last_fault = ""
+        self._previous_qdot = np.zeros(len(self.joint_names))  # the robot's velocity as last commanded
         self._field_q = [None if o.moving else self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
                            for o in self.obstacles]
         # beyond kappa (plus a point's clearance, plus the margin a conservative query subtracts) nothing pushes: a
         # field may answer there by a cheaper value (Field.distance's cutoff)
-        self._cutoffs = [(o.repulsion or self.repulsion).kappa
+        # (a separation's push reaches as far as the approach speed makes it: no cutoff then)
+        self._cutoffs = [float("inf") if o.separation is not None else (o.repulsion or self.repulsion).kappa
                          + (0.0 if o.clearance is None else float(np.max(o.clearance)))
                          + (o.field.safety_margin if o.conservative else 0.0) for o in self.obstacles]
 
@@ -209,13 +218,15 @@ class Controller:
     def reset(self) -> None:
         for pid in self.pids.values():
             pid.reset()
+        self._previous_qdot = np.zeros(len(self.joint_names))
 
     def step(self, q: np.ndarray, targets: dict[str, np.ndarray],
              observed: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> ControlStep:
         """Joint velocities for configuration q (dof,) and hand targets (3,) metres in the base frame.
 
         ``observed`` gives each moving obstacle by name its configuration (its field's q, field joint order) and
-        its pose (4, 4) in the robot's base frame (x_base = pose @ x_field).
+        its pose (4, 4) in the robot's base frame (x_base = pose @ x_field), and for one with a separation its
+        motion third (``separation.BodyMotion``).
 
         Never raises: a NaN, a q outside its limits, a moving obstacle not observed or a failed distance query
         gives zero velocity, with the reason in the result and in the log.
@@ -229,10 +240,12 @@ class Controller:
             if reason != self._last_fault:  # once per fault, not 60 times a second
                 log.warning("control step stopped the robot: %s", reason)
             self._last_fault = reason
+            self._previous_qdot = np.zeros(len(self.joint_names))
             return ControlStep(np.zeros(len(self.joint_names)), reason=reason,
                                step_ms=(time.perf_counter() - start) * 1e3)
         step.step_ms = (time.perf_counter() - start) * 1e3
         self._last_fault = ""
+        self._previous_qdot = step.qdot.copy()
         return step
 
     def _checked(self, q: np.ndarray) -> np.ndarray:
@@ -247,21 +260,23 @@ class Controller:
 
     def _step(self, q: np.ndarray, targets: dict[str, np.ndarray], observed: dict) -> ControlStep:
         points = self.kinematics(q)
-        qdot = np.zeros(len(q))
+        attraction = np.zeros(len(q))
         for hand, group in self.hands.items():
             position, jacobian = points[group]
             velocity = self.pids[hand](np.asarray(targets[hand], dtype=np.float64) - position[0].numpy(), self.dt)
-            qdot += jacobian[0].numpy().T @ velocity
+            attraction += jacobian[0].numpy().T @ velocity
+        qdot = np.zeros(len(q))
         query_start = time.perf_counter()
         pushes: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
-        obstacle_ms, nearest = {}, {}
+        obstacle_ms, nearest, closing, speed_scale = {}, {}, {}, 1.0
         q32 = torch.from_numpy(q.astype(np.float32))
         for obstacle, q_map, clearance, cutoff in zip(self.obstacles, self._field_q, self._clearance, self._cutoffs):
             start_query = time.perf_counter()
             x = points[obstacle.points][0].float()
             repulsion = obstacle.repulsion or self.repulsion
+            person_speed = None
             if obstacle.moving:
-                distance, gradient = self._moving_distance(obstacle, x, observed, cutoff)
+                distance, gradient, person_speed = self._moving_distance(obstacle, x, observed, cutoff)
             else:
                 template, fed, index = q_map
                 field_q = torch.from_numpy(template.copy())
@@ -274,6 +289,11 @@ class Controller:
                 raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
             obstacle_ms[obstacle.name] = (time.perf_counter() - start_query) * 1e3
             nearest[obstacle.name] = float(distance.min()) if len(distance) else float("inf")
+            if person_speed is not None and len(distance):  # pushed as if nearer by the protective distance
+                robot_speed = self._approach_speed(points[obstacle.points][1], gradient)
+                distance = distance - obstacle.separation.protective_distance(person_speed, robot_speed)
+                speed_scale = min(speed_scale, obstacle.separation.speed_scale(float(distance.min())))
+                closing[obstacle.name] = float(person_speed.max())
             pushes.setdefault(obstacle.points, []).append((repulsive_velocity(distance, gradient, repulsion),
                                                           distance < repulsion.kappa))
         distance_ms = (time.perf_counter() - query_start) * 1e3
@@ -286,22 +306,36 @@ class Controller:
                 velocity = velocities.sum(dim=0) / active.sum(dim=0).clamp(min=1).unsqueeze(1)
             jacobian = points[group][1]  # (P, 3, dof)
             qdot += torch.einsum("pkd,pk->d", jacobian, velocity.double()).numpy()  # eq. 8: sum of J_i^T x_i
-        qdot = self.weights * qdot
+        qdot = self.weights * (qdot + speed_scale * attraction)
         if not np.isfinite(qdot).all():
             raise ValueError("the joint velocity is not finite")
         qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)
         return ControlStep(qdot, distance_ms=distance_ms, min_distance=min(nearest.values(), default=float("inf")),
-                           scale=scale, obstacle_ms=obstacle_ms, nearest=nearest)
+                           scale=scale, obstacle_ms=obstacle_ms, nearest=nearest, speed_scale=speed_scale,
+                           approach=closing)
+
+    def _approach_speed(self, jacobian: torch.Tensor, gradient: torch.Tensor) -> torch.Tensor:
+        """(P,) m/s: how fast each point closes on an obstacle under the last command, from the points'
+        Jacobians (P, 3, dof) and the obstacle's distance gradients (P, 3) there."""
+        velocity = torch.einsum("pkd,d->pk", jacobian, torch.from_numpy(self._previous_qdot)).float()
+        return -(velocity * gradient).sum(dim=1)
 
     @staticmethod
     def _moving_distance(obstacle: Obstacle, x: torch.Tensor, observed: dict, cutoff: float
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Distance (P,) and gradient (P, 3), base frame, of points x (P, 3) to a moving obstacle as observed."""
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Distance (P,) and gradient (P, 3), base frame, of points x (P, 3) to a moving obstacle as observed, and
+        for an obstacle with a separation the speed (P,) m/s at which it closes on each point (else None)."""
         if obstacle.name not in observed:
             raise ValueError(f"moving obstacle '{obstacle.name}' was not observed this step")
-        field_q, pose = observed[obstacle.name]
+        field_q, pose, *rest = observed[obstacle.name]
         pose = torch.as_tensor(np.asarray(pose, dtype=np.float64), dtype=torch.float32)
         rotation, translation = pose[:3, :3], pose[:3, 3]
-        distance, gradient = obstacle.field.distance((x - translation) @ rotation, np.asarray(field_q), cutoff=cutoff,
-                                                     conservative=obstacle.conservative)
-        return distance, gradient @ rotation.T
+        local = (x - translation) @ rotation
+        if obstacle.separation is None:
+            distance, gradient = obstacle.field.distance(local, np.asarray(field_q), cutoff=cutoff,
+                                                         conservative=obstacle.conservative)
+            return distance, gradient @ rotation.T, None
+        if not rest or not isinstance(rest[0], BodyMotion):
+            raise ValueError(f"moving obstacle '{obstacle.name}' keeps a separation by its speed: observe its "
+                             f"motion too (q, pose, BodyMotion)")
+        return approach(obstacle.field, x, np.asarray(field_q), pose, rest[0], conservative=obstacle.conservative)

@@ -62,6 +62,9 @@ class WithFallback(Field):
     def _query_within(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
         return self._route(x, q, lambda field, x, q: field._query_within(x, q, cutoff))
 
+    def _query_rate(self, x: torch.Tensor, q: torch.Tensor, q_rate: torch.Tensor, cutoff: float):
+        return self._route(x, q, lambda field, x, q: field._query_rate(x, q, q_rate, cutoff))
+
     def _inside(self, q: torch.Tensor) -> torch.Tensor:
         """(N,) bool: row n of q (N, dof) lies within the primary's limits."""
         if self._limits is None or q.shape[1] == 0:

@@ -47,6 +47,9 @@ def forward_with_gradient(distance_fn, x: torch.Tensor, q: torch.Tensor, create_
     return outputs, gradient
 
 
+RATE_STEP = 1e-3  # radians or metres: the largest joint step of the central difference in ``Field._query_rate``
+
+
 class Field(ABC):
     """A signed distance field of a body in configuration q.
 
@@ -88,6 +91,45 @@ class Field(ABC):
         if as_torch:
             return distance, gradient
         return distance.detach().cpu().numpy(), gradient.detach().cpu().numpy()
+
+    def distance_rate(self, x, q, q_rate, conservative: bool = False, cutoff: float | None = None):
+        """Distance, gradient and how fast the distance changes at fixed points as the body's joints move.
+
+        Args:
+            x: (N, 3) query points, metres, base frame (held still).
+            q: (dof,) one configuration, ``joint_names`` order (radians or metres).
+            q_rate: (dof,) the joints' velocities, rad/s or m/s.
+            conservative, cutoff: as for ``distance``.
+        Returns:
+            distance (N,) metres, gradient (N, 3), and rate (N,) m/s, d distance / dt = (d distance / d q) q_rate:
+            negative where the body closes on a point. Same array kinds as ``distance``.
+        """
+        x_t, q_t, as_torch = self._prepare(x, q)
+        q_rate_t = torch.as_tensor(np.asarray(q_rate, dtype=np.float32).reshape(-1))
+        if q_t.shape[0] and (q_t.ndim != 2 or not torch.equal(q_t, q_t[:1].expand_as(q_t))):
+            raise InputError("distance_rate takes one configuration for all points")
+        if q_rate_t.shape != (self.dof,) or not torch.isfinite(q_rate_t).all():
+            raise InputError(f"q_rate must be {self.dof} finite joint velocities for body '{self.body_name}', got "
+                             f"shape {tuple(q_rate_t.shape)}")
+        distance, gradient, rate = self._query_rate(x_t, q_t, q_rate_t.to(x_t.device),
+                                                    float("inf") if cutoff is None else cutoff)
+        if conservative and self.safety_margin:
+            distance = distance - self.safety_margin
+        outputs = (distance, gradient, rate)
+        return outputs if as_torch else tuple(t.detach().cpu().numpy() for t in outputs)
+
+    def _query_rate(self, x: torch.Tensor, q: torch.Tensor, q_rate: torch.Tensor, cutoff: float
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``distance_rate`` on float32 tensors, q (N, dof) all one row; the rate by a central difference along
+        q_rate (override with a closed form where there is one: ``LinkField``)."""
+        distance, gradient = self._query(x, q) if cutoff == float("inf") else self._query_within(x, q, cutoff)
+        speed = float(q_rate.abs().max()) if len(q_rate) else 0.0
+        if speed == 0.0 or len(x) == 0:
+            return distance, gradient, torch.zeros_like(distance)
+        step = RATE_STEP / speed  # seconds: no joint moves more than RATE_STEP either way
+        ahead = self._query_distance(x, q + step * q_rate)
+        behind = self._query_distance(x, q - step * q_rate)
+        return distance, gradient, (ahead - behind) / (2 * step)
 
     def distance_only(self, x, q=None):
         """The signed distance (N,) alone, for grids and slices; same arguments and array kinds as ``distance``."""

@@ -194,6 +194,13 @@ class LinkField(Field):
         outputs = (distance, gradient, q_gradient)
         return outputs if as_torch else tuple(t.detach().cpu().numpy() for t in outputs)
 
+    def _query_rate(self, x: torch.Tensor, q: torch.Tensor, q_rate: torch.Tensor, cutoff: float):
+        """The rate in closed form: (d distance / d q) q_rate, the q-gradient of ``distance_with_q_gradient``."""
+        distance, gradient, parts = self._compose(x, q, gradient=True, cutoff=cutoff)
+        if not self.dof or len(x) == 0:
+            return distance, gradient, torch.zeros_like(distance)
+        return distance, gradient, self._q_gradient(q[:1], *parts) @ q_rate
+
     # --- composition ----------------------------------------------------------------------------------------------
 
     def _compose(self, x: torch.Tensor, q: torch.Tensor, gradient: bool, cutoff: float = float("inf")):

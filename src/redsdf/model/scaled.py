@@ -39,6 +39,11 @@ class ScaledField(Field):
         return self.scale * distance, gradient
 
 
+    def _query_rate(self, x: torch.Tensor, q: torch.Tensor, q_rate: torch.Tensor, cutoff: float):
+        distance, gradient, rate = self.field._query_rate(x / self.scale, q, q_rate, cutoff / self.scale)
+        return self.scale * distance, gradient, self.scale * rate
+
+
 def for_body(field: Field, body) -> Field:
     """``field``, a model of the URDF's body, posed for ``body`` at its size (``ArticulatedBody.size``): the field
     itself for the URDF's own size, a per-link field scaled group by group (``LinkField.scaled``), any other by
