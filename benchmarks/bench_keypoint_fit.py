@@ -49,7 +49,7 @@ def motions(person, clips: int, frames: int) -> dict:
     """name -> (q (T, 36), root (T, 4, 4), times (T,)) of ``person``."""
     from test_scaling import swinging_arms
 
-    from redsdf.envs.hri import played_by
+    from redsdf.envs.person import played_by
     from redsdf.motion.pick_place import PickPlaceGenerator
 
     generator = PickPlaceGenerator()

@@ -171,6 +171,44 @@ def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
     assert rows["All 9 reached"] == ["50.0 %", "0.0 %", "0.0 %"]
 
 
+def _walking_clip(joints: tuple[str, ...], start, end, seconds: float):
+    """The default human in its zero pose facing the robot (-x), its thorax carried in a straight line from
+    ``start`` to ``end`` (metres) in ``seconds``, at 30 frames per second."""
+    from redsdf.motion.clip import Clip
+
+    frames = int(round(seconds * 30)) + 1
+    path = np.linspace(np.asarray(start, dtype=float), np.asarray(end, dtype=float), frames)
+    return Clip(30.0, joints, np.zeros((frames, len(joints))), np.stack([_person_at(p, yaw=np.pi) for p in path]))
+
+
+def test_contacts_tell_a_robot_driven_into_a_person_from_a_person_striking_a_robot_at_rest(
+        scripted_setup, tmp_path, human_joints):
+    """The scripted episode that drives the hand into a still person's chest is a contact with the robot moving
+    towards the person; a person walking at 1 m/s into a robot holding its hand still is one with the robot at
+    rest, the person's own speed along the contact normal recorded."""
+    from redsdf.envs.hri import SharedWorkspaceConfig
+    from redsdf.experiments.hri import HriExperimentConfig, _scene, _setup, format_table, run_episode, summarise
+
+    driven = run_episode(scripted_setup, "none", 1)["collision_detail"]
+    assert driven["with"] == "human" and driven["robot_moving"], driven
+    assert driven["robot_speed_mps"] > 0.1 and driven["other_speed_mps"] == 0.0, driven
+    env = _scene(scripted_setup)[0]
+    env.reset(0, _standing_clip(human_joints, _person_at([3.0, 0.0, 1.28])))
+    hand = tuple(env.hand())  # the target is where the hand starts: the PID holds it there
+    task = SharedWorkspaceConfig(episode_s=2.0, targets=1, target_boxes=((hand, (0.0, 0.0, 0.0)),),
+                                 success_steps=10**6)
+    walker = write_clip(_walking_clip(human_joints, (hand[0] + 0.9, hand[1], 1.0), (hand[0] - 0.6, hand[1], 1.0),
+                                      1.5), tmp_path / "walker.npz")
+    setup = _setup(HriExperimentConfig(episodes=1, methods=("none",), task=task), {"files": [str(walker)]})
+    struck = run_episode(setup, "none", 0)
+    hit = struck["collision_detail"]
+    assert struck["collision"] and hit["with"] == "human" and not hit["robot_moving"], hit
+    assert abs(hit["robot_speed_mps"]) < 0.01 and hit["other_speed_mps"] > 0.5, hit
+    rows = markdown_rows(format_table(summarise([run_episode(scripted_setup, "none", 1), struck])))
+    assert rows["# contacts, robot moving towards the person"] == ["1"]
+    assert rows["# contacts, robot at rest or moving away"] == ["1"]
+
+
 # The right hand starts 0.20 m from the nearest point of the first target box (0.53 to 0.67, -0.47 to -0.33,
 # 0.95 to 1.05 m) and a target is reached after 30 consecutive steps within 3 cm: in 30 steps (0.5 s) the hand
 # would have to be within 3 cm after its first, but the PID's 2 m/s cap moves it 3.3 cm a step at most.

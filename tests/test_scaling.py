@@ -133,7 +133,7 @@ def test_any_field_is_posed_for_a_scaled_person(human):
 def test_a_clip_is_played_with_the_soles_on_the_floor(human):
     """The default human's clips stand its soles on the floor (z = 0); a shorter or taller person plays them
     with the root's height scaled so that theirs stay there too."""
-    from redsdf.envs.hri import played_by
+    from redsdf.envs.person import played_by
     from redsdf.motion.clip import Clip
     from redsdf.motion.pick_place import PELVIS_HEIGHT
 

@@ -198,14 +198,14 @@ def cmd_clips(args) -> None:
             write_clip(read_amass(file, body, every=args.every), Path(args.out) / file.name)
         print(f"wrote {len(files)} clips to {args.out}")
         return
-    from redsdf.motion.pick_place import PickPlaceConfig, write_clips
+    from redsdf.motion.pick_place import motion_config, write_clips
 
     if args.count < 1:
         raise RedsdfError(f"--count must be at least 1, got {args.count}")
     paths = write_clips(args.out, list(range(args.seed, args.seed + args.count)),
-                        PickPlaceConfig(duration_s=args.seconds), workers=args.workers or os.cpu_count() or 1,
-                        progress=not args.quiet)
-    print(f"wrote {len(paths)} pick-and-place clips to {args.out}")
+                        motion_config(args.motion, args.seconds), workers=args.workers or os.cpu_count() or 1,
+                        progress=not args.quiet, motion=args.motion)
+    print(f"wrote {len(paths)} {args.motion} clips to {args.out}")
 
 
 def cmd_train(args) -> None:
@@ -399,9 +399,15 @@ def cmd_hri(args) -> None:
     from redsdf.envs.hri import SharedWorkspaceConfig
     from redsdf.experiments.hri import HriExperimentConfig, run_and_report
 
+    from redsdf.control.separation import SeparationConfig
+
     methods = tuple(m for group in args.methods for m in group.split(",") if m)
+    separation = SeparationConfig(reaction_s=args.reaction_time, stopping_s=args.stopping_time,
+                                  estimate_error_m=args.estimate_error,
+                                  slow_within_m=args.slow_within if args.slow_within > 0 else None)
     config = HriExperimentConfig(episodes=args.episodes, seed=args.seed, self_model=args.self_model,
                                  human_model=args.human_model, clips=args.clips, combine=args.combine,
+                                 motion=args.motion, separation=separation,
                                  task=SharedWorkspaceConfig(episode_s=args.episode_seconds, drive=args.drive,
                                                             human_height=args.height),
                                  **({"methods": methods} if methods else {}))
@@ -587,6 +593,11 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--seed", type=int, default=0, help="first clip's seed (the HRI experiment uses 0 up; the "
                     "shipped human-motion model was trained on 1000000 up)")
     cl.add_argument("--seconds", type=float, default=32.0, help="length of each generated clip")
+    from redsdf.motion.pick_place import MOTIONS
+
+    cl.add_argument("--motion", choices=MOTIONS, default="pick-place", help="generated clips: everyday "
+                    "pick-and-place, or fast: tempo up to 3 times, sudden reaches, side steps along the table and arm "
+                    "swings with the hand at 4 to 8 m/s (60 Hz)")
     cl.add_argument("--workers", type=int, help="local processes (default: all cores)")
     cl.add_argument("--amass", metavar="DIR", help="convert the AMASS .npz files here instead (needs --smpl)")
     cl.add_argument("--smpl", metavar="MODEL_DIR", help="with --amass: your SMPL model files")
@@ -631,20 +642,36 @@ def build_parser() -> argparse.ArgumentParser:
     wb.add_argument("--quiet", action="store_true", help="no progress bar")
     wb.set_defaults(run=cmd_wbc)
 
+    from redsdf.control.separation import SeparationConfig
     from redsdf.envs.hri import SharedWorkspaceConfig
     from redsdf.experiments.hri import METHODS as HRI_METHODS
     from redsdf.experiments.hri import HriExperimentConfig
+    from redsdf.motion.pick_place import MOTIONS
 
     hr = commands.add_parser("hri", help="the shared workspace: TIAGo++ reaches 9 targets beside a person doing "
                              "pick-and-place, every method on the same targets and clips, the paper's Table I (bottom)")
     hr.add_argument("--episodes", type=int, default=1000, help="episodes per method (paper: 1000)")
     hr.add_argument("--methods", nargs="+", default=[], help=f"of: {', '.join(HRI_METHODS)}, or DISTANCE:KAPPA:V_BAR "
-                    "(default: the paper's five)")
+                    "(default: the paper's five); '+speed' after a method keeps the person at a protective "
+                    "separation distance by its speed, '+margin' queries a learned field conservatively")
     hr.add_argument("--out", required=True, help="folder for episodes, clips, table and pictures (an interrupted run "
                     "there resumes)")
     hr.add_argument("--clips", metavar="DIR", help="replay your own clips (redsdf clip files, the default human's "
                     "joints) instead of generating one per episode; episode k plays clip k mod their number")
+    hr.add_argument("--motion", choices=MOTIONS, default=HriExperimentConfig.motion, help="the generated clips "
+                    "without --clips: everyday pick-and-place, or fast: tempo up to 3 times, sudden reaches, side "
+                    "steps and arm swings at 4 to 8 m/s")
     hr.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")
+    separation = SeparationConfig()
+    hr.add_argument("--reaction-time", type=float, default=separation.reaction_s, metavar="S", help="the +speed "
+                    "methods' separation: the robot's reaction time T_r, seconds")
+    hr.add_argument("--stopping-time", type=float, default=separation.stopping_s, metavar="S", help="the robot's "
+                    "stopping time T_s, seconds")
+    hr.add_argument("--estimate-error", type=float, default=separation.estimate_error_m, metavar="M",
+                    help="the person's pose estimate's error Z, metres (0 for replayed clips)")
+    hr.add_argument("--slow-within", type=float, default=separation.slow_within_m, metavar="M", help="the "
+                    "attraction slows linearly to 0 as the separation beyond the protective distance falls from "
+                    "this to 0, metres (0: no speed scaling)")
     hr.add_argument("--self-model", default="tiago-self-links", help="the TIAGo++ self-collision model")
     hr.add_argument("--human-model", default=HriExperimentConfig.human_model, help="the person's field of the redsdf "
                     "methods (a single network d(x, q) is answered by the per-link human outside its range)")

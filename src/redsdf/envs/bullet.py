@@ -145,12 +145,23 @@ class ControlLoopConfig:
 @dataclass(frozen=True)
 class Contact:
     """Two links of the simulation interpenetrating: ``depth`` metres (positive), the deepest over the control
-    step's physics sub-steps, and ``substep``, the first sub-step (0-based) in which they overlapped."""
+    step's physics sub-steps, and ``substep``, the first sub-step (0-based) in which they overlapped.
+
+    Where the overlap began: ``point`` (3,) world on the robot's link a and ``other_point`` (3,) on link b,
+    ``normal`` (3,) from b towards a, ``robot_speed`` m/s, the commanded velocity of the robot's point along
+    -normal (positive: the robot moved towards b), and ``other_speed`` m/s, b's velocity along +normal (positive: b moved towards the
+    robot; 0 for a static body, set by the environment for a replayed person).
+    """
 
     link_a: str
     link_b: str
     depth: float
     substep: int = 0
+    point: tuple[float, float, float] | None = None
+    other_point: tuple[float, float, float] | None = None
+    normal: tuple[float, float, float] | None = None
+    robot_speed: float = 0.0
+    other_speed: float = 0.0
 
 
 class BulletRobot:
@@ -198,7 +209,8 @@ class BulletRobot:
         self.joint_names = tuple(joint_names)
         self._controlled = [self.joint_index[n] for n in joint_names]
         self._exempt_pairs()
-        self._overlaps: dict[tuple[int, int, int], tuple[float, int]] = {}  # (body, link, its link) -> (depth, substep)
+        self._overlaps: dict[tuple[int, int, int], dict] = {}  # (body, link, its link) -> the deepest overlap
+        self._command = np.zeros(len(self._controlled))  # the joint velocities of the period being simulated
 
     def _call(self, name: str, *args, **kwargs):
         return getattr(self.p, name)(*args, **kwargs, physicsClientId=self.client)
@@ -238,6 +250,7 @@ class BulletRobot:
 
     def reset(self, q: np.ndarray, held: dict[str, float] | None = None) -> None:
         """Put the controlled joints at q (dof,) and the joints in ``held`` at their values, at rest."""
+        self._command = np.zeros(len(self._controlled))
         for name, value in {**dict(zip(self.joint_names, np.asarray(q, dtype=float))), **(held or {})}.items():
             self._call("resetJointState", self.robot, self.joint_index[name], float(value), 0.0)
         held_indices = [k for k, m in self._movable.items() if m and k not in self._controlled]
@@ -258,6 +271,8 @@ class BulletRobot:
         velocity too, at 1.2 times it (the position term adds to the velocity term; pybullet's velocity control
         would follow it exactly). Measured by ``benchmarks/bench_tracking.py``."""
         velocities = {} if qdot is None else {"targetVelocities": [float(v) for v in qdot]}
+        self._command = (np.asarray(q_target, dtype=np.float64) - self.q()) / self.dt if qdot is None else \
+            np.asarray(qdot, dtype=np.float64)
         self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.POSITION_CONTROL,
                    targetPositions=[float(v) for v in q_target], **velocities)
         self._simulate()
@@ -268,6 +283,7 @@ class BulletRobot:
         targets lag or overshoot it (``step``)."""
         self._call("setJointMotorControlArray", self.robot, self._controlled, self.p.VELOCITY_CONTROL,
                    targetVelocities=[float(v) for v in qdot])
+        self._command = np.asarray(qdot, dtype=np.float64)
         self._simulate()
 
     def drive(self, qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray, how: str = "velocity") -> None:
@@ -292,12 +308,35 @@ class BulletRobot:
             self._record_overlaps(substep)
 
     def _record_overlaps(self, substep: int) -> None:
-        """Keep the deepest overlap of each (body, link, its link) pair so far, and the sub-step it began in."""
+        """Keep each (body, link, its link) pair's overlap: where and how fast it began, and its deepest so far."""
         for c in self._call("getContactPoints", self.robot):  # the robot as body A: itself and every other body
             key, depth = (c[2], c[3], c[4]), -c[8]
-            first = self._overlaps.get(key, (0.0, substep))
-            if depth > first[0]:
-                self._overlaps[key] = (depth, first[1])
+            if depth <= 0:  # within pybullet's contact margin, not overlapping
+                continue
+            if key in self._overlaps:
+                self._overlaps[key]["depth"] = max(self._overlaps[key]["depth"], depth)
+                continue
+            normal = np.asarray(c[7], dtype=float)
+            self._overlaps[key] = {"depth": depth, "substep": substep, "point": tuple(c[5]), "other_point": tuple(c[6]),
+                                   "normal": tuple(normal),
+                                   "robot_speed": float(-self._point_velocity(c[3], np.asarray(c[5])) @ normal)}
+
+    def _point_velocity(self, link: int, point: np.ndarray) -> np.ndarray:
+        """(3,) m/s, world: the velocity the period's command gives the robot's body point of ``link`` now at
+        ``point`` (3,) world (its Jacobian times the commanded joint velocities): what the robot did, apart from
+        the push back the contact itself gives its links in the physics."""
+        if link == -1:  # the fixed base
+            return np.zeros(3)
+        movable = [k for k in sorted(self._movable) if self._movable[k]]  # pybullet's degrees of freedom, in order
+        q = [s[0] for s in self._call("getJointStates", self.robot, movable)]
+        command = dict(zip(self._controlled, self._command))
+        qdot = [float(command.get(k, 0.0)) for k in movable]
+        centre, orientation = self._call("getLinkState", self.robot, link, computeForwardKinematics=1)[:2]
+        rotation = np.array(self._call("getMatrixFromQuaternion", orientation)).reshape(3, 3)
+        local = rotation.T @ (point - np.asarray(centre))  # pybullet's Jacobians take points about the link's COM
+        linear, _ = self._call("calculateJacobian", self.robot, link, [float(v) for v in local], q, [0.0] * len(q),
+                               [0.0] * len(q))
+        return np.asarray(linear) @ np.asarray(qdot)
 
     def detect(self) -> None:
         """The overlaps of the pose as it stands (after ``reset`` or ``move``), without stepping the physics."""
@@ -308,18 +347,18 @@ class BulletRobot:
     def contacts(self, min_depth: float = CONTACT_DEPTH) -> list[Contact]:
         """Self-contacts of the last control period between links that are not exempt, overlapping by more than
         ``min_depth`` metres in any of its sub-steps (0: any overlap), deepest first."""
-        found = [Contact(self.link_names[a], self.link_names[b], depth, substep)
-                 for (body, a, b), (depth, substep) in self._overlaps.items()
-                 if body == self.robot and depth > min_depth]
+        found = [Contact(self.link_names[a], self.link_names[b], **overlap)
+                 for (body, a, b), overlap in self._overlaps.items()
+                 if body == self.robot and overlap["depth"] > min_depth]
         return sorted(found, key=lambda c: -c.depth)
 
     def contacts_with(self, others: dict[int, str], min_depth: float = CONTACT_DEPTH) -> list[Contact]:
         """Contacts of the last control period between the robot and the bodies ``others`` (id -> the name to
         report: ``add_box``'s ids, a ``PosedBody``'s ``names``), overlapping by more than ``min_depth`` metres in
         any of its sub-steps, deepest first."""
-        found = [Contact(self.link_names[a], others[body], depth, substep)
-                 for (body, a, _), (depth, substep) in self._overlaps.items()
-                 if body in others and depth > min_depth]
+        found = [Contact(self.link_names[a], others[body], **overlap)
+                 for (body, a, _), overlap in self._overlaps.items()
+                 if body in others and overlap["depth"] > min_depth]
         return sorted(found, key=lambda c: -c.depth)
 
     def add_box(self, half_extents, centre, rgba=(0.72, 0.55, 0.38, 1.0)) -> int:

@@ -10,8 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig, PosedBody
-from redsdf.envs.hri import HAND, JOINTS, SharedWorkspaceConfig, held_joints, played_by
+from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig
+from redsdf.envs.hri import HAND, JOINTS, SharedWorkspaceConfig, held_joints
+from redsdf.envs.person import ReplayedPerson
 from redsdf.geometry.articulated import ArticulatedBody, load_articulated, load_human
 from redsdf.motion.clip import Clip
 
@@ -54,7 +55,8 @@ class HandoverEnv:
         chain = self.body.chain.restricted(list(self.body.link_names), JOINTS)
         self.lower, self.upper = chain.lower, chain.upper
         self.robot = BulletRobot(self.body, JOINTS, dt=c.dt, substeps=c.substeps, collision=c.collision)
-        self.human: PosedBody = self.robot.add_posed_body(self.human_body)
+        self.person = ReplayedPerson(self.robot, self.human_body, loop=False)
+        self.human = self.person.posed
         self.hand_frame = self.body.frame_offset(f"hand_{HAND}_grasping_frame")
         self.object = self.robot.add_cylinder(c.object_radius, c.object_length)
         self.object_pose = np.eye(4)
@@ -71,8 +73,8 @@ class HandoverEnv:
 
     def reset(self, clip: Clip) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """The start pose and the person at the clip's start: q (8,) and the person's (q, pose)."""
-        self.clip = played_by(clip.for_body(self.human_body.joint_names), self.human_body)
-        self._clip_links = self.clip.root.astype(np.float64)[:, None] @ self.human_body.link_poses(self.clip.q)
+        self.person.reset(clip)
+        self.clip = self.person.clip
         self.robot.reset(self.start_q, self.held)
         human = self.pose_human(0.0)
         self.carry()
@@ -82,9 +84,7 @@ class HandoverEnv:
         """Put the person at the clip's frame for ``time_s`` seconds (its last frame stays once it ends); returns
         its q (36,) and base pose (4, 4)."""
         self.time_s = time_s
-        frame = self.clip.frame_at(time_s, loop=False)
-        self.human.place(self._clip_links[frame])
-        return self.clip.q[frame].astype(np.float64), self.clip.root[frame].astype(np.float64)
+        return self.person.pose(time_s)
 
     def carry(self, pose: np.ndarray | None = None) -> None:
         """Put the object upright at the gripper (default) or at a world pose (4, 4) (in the person's hand)."""
@@ -98,7 +98,7 @@ class HandoverEnv:
         """Apply joint velocities (8,) for one control period, the object still in the gripper if ``carried``,
         then move the person on to the clip's frame at the new time."""
         self.robot.step_velocity(np.asarray(qdot, dtype=np.float64))
-        contacts = {"human": self.robot.contacts_with(self.human.names), "self": self.robot.contacts()}
+        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names)), "self": self.robot.contacts()}
         human = self.pose_human(self.time_s + self.config.dt)
         if carried:
             self.carry()

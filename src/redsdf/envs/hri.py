@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig, PosedBody
+from redsdf.envs.bullet import BulletRobot, Contact, ControlLoopConfig
+from redsdf.envs.person import ReplayedPerson
 from redsdf.geometry.articulated import ArticulatedBody, load_articulated, load_human
 from redsdf.motion.clip import Clip
 
@@ -27,19 +28,6 @@ def held_joints(body: ArticulatedBody, tucked_left) -> dict[str, float]:
     values = dict(zip(LEFT_ARM, tucked_left))
     values.update({n: 0.0 for n in body.joint_names if n.startswith("head_")})
     return values
-
-
-def played_by(clip: Clip, human: ArticulatedBody) -> Clip:
-    """A clip of the default human as ``human`` plays it: the same joint angles, the root's height above the
-    floor scaled with the body's (its ``sole_depth`` against the default human's), so that its soles stay on the
-    floor. The clip itself unchanged for the default human."""
-    from redsdf.motion.pick_place import PELVIS_HEIGHT
-
-    if getattr(human, "size", (1.0, {})) == (1.0, {}):  # the default human (or a body with no size, SMPL's)
-        return clip
-    root = clip.root.copy()
-    root[:, 2, 3] *= human.sole_depth / PELVIS_HEIGHT
-    return Clip(clip.fps, clip.joint_names, clip.q, root, body=clip.body)
 
 
 @dataclass
@@ -103,7 +91,8 @@ class SharedWorkspaceEnv:
         self.lower, self.upper = chain.lower, chain.upper
         self.robot = BulletRobot(self.body, JOINTS, dt=c.dt, substeps=c.substeps, collision=c.collision)
         self.table = self.robot.add_box(c.table_half_extents, c.table_centre)
-        self.human: PosedBody = self.robot.add_posed_body(self.human_body)
+        self.person = ReplayedPerson(self.robot, self.human_body, loop=True)
+        self.human = self.person.posed
         self.human.ignore(self.table)
         self.hand_frame = self.body.frame_offset(f"hand_{HAND}_grasping_frame")
         self.clip: Clip | None = None
@@ -129,9 +118,8 @@ class SharedWorkspaceEnv:
     def reset(self, seed: int, clip: Clip) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """Start pose, the targets of ``seed``, the person at the clip's start: returns q (8,), targets (T, 3)
         and the person's (q, pose)."""
-        self.clip = played_by(clip.for_body(self.human_body.joint_names), self.human_body)
-        # every frame's link poses in one batch: the person is then only placed, step by step
-        self._clip_links = self.clip.root.astype(np.float64)[:, None] @ self.human_body.link_poses(self.clip.q)
+        self.person.reset(clip)
+        self.clip = self.person.clip
         self.robot.reset(self.start_q, self.held)
         self.targets = self.sample_targets(seed)
         human = self.pose_human(self.config.human_start_s)
@@ -140,15 +128,13 @@ class SharedWorkspaceEnv:
     def pose_human(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Put the person at the clip's frame for ``time_s`` seconds; returns its q (36,) and base pose (4, 4)."""
         self.time_s = time_s
-        frame = self.clip.frame_at(time_s)
-        self.human.place(self._clip_links[frame])
-        return self.clip.q[frame].astype(np.float64), self.clip.root[frame].astype(np.float64)
+        return self.person.pose(time_s)
 
     def step(self, qdot: np.ndarray) -> SharedStep:
         """Apply joint velocities (8,) rad/s (m/s for the torso) for one control period, then move the person
         on to the clip's frame at the new time."""
         self.robot.drive(qdot, self.lower, self.upper, self.config.drive)
-        contacts = {"human": self.robot.contacts_with(self.human.names),
+        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names)),
                     "table": self.robot.contacts_with({self.table: "table"}), "self": self.robot.contacts()}
         human = self.pose_human(self.time_s + self.config.dt)
         return SharedStep(self.robot.q(), self.hand(), human, contacts)

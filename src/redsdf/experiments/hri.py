@@ -22,13 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
+from redsdf.control.separation import MotionEstimator, SeparationConfig
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
-from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field
+from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import resolved_methods
-from redsdf.experiments.runner import (control_metrics, control_rows, identity, markdown_table, mean_ci, plus_minus,
-                                      run_episodes)
+from redsdf.experiments.runner import (contact_kinds, contact_record, control_metrics, control_rows, identity,
+                                      markdown_table, mean_ci, plus_minus, run_episodes)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -70,6 +71,9 @@ class HriExperimentConfig:
     human_fallback: str = PERSON_LINKS  # answers where a single network d(x, q) as human_model ends its range
     clips: str | None = None  # a folder of the user's clips (episode k plays clip k mod their number), or None:
     # one generated pick-and-place clip per episode, of the episode's seed
+    motion: str = "pick-place"  # the generated clips without ``clips``: everyday pick-and-place, or "fast":
+    # faster and sudden whole-body motion (``motion.pick_place.fast_motion``)
+    separation: SeparationConfig = field(default_factory=SeparationConfig)  # of the "+speed" methods
     threads: int = 1  # torch threads per worker; timings are reported for this many
     combine: str = "active"  # a point's pushes over its obstacles: the mean over those within their kappa (the
     # table and the body then do not dilute the person's push, nor it theirs) or "mean" over all (eq. 7; issue 12)
@@ -77,6 +81,12 @@ class HriExperimentConfig:
     def __post_init__(self) -> None:
         if self.combine not in ("mean", "active"):
             raise ValueError(f"combine must be 'mean' or 'active', got '{self.combine}'")
+        from redsdf.motion.pick_place import MOTIONS
+
+        if self.motion not in MOTIONS:
+            raise ValueError(f"unknown motion '{self.motion}'; motions are {', '.join(MOTIONS)}")
+        if isinstance(self.separation, dict):  # as read back from a set-up
+            self.separation = SeparationConfig(**self.separation)
         if self.episodes < 1:
             raise ValueError(f"need at least one episode, got {self.episodes}")
         for method in self.methods:
@@ -90,9 +100,10 @@ class SharedWorkspaceControllers:
     """Builds the controller of any method, sharing the robot's points and the loaded models."""
 
     def __init__(self, env: SharedWorkspaceEnv, poi: PoIConfig, self_model: str, human_model: str,
-                 pid: PIDConfig | None = None, combine: str = "active", human_fallback: str = PERSON_LINKS):
+                 pid: PIDConfig | None = None, combine: str = "active", human_fallback: str = PERSON_LINKS,
+                 separation: SeparationConfig | None = None):
         self.env, self.self_model, self.human_model, self.pid, self.combine = env, self_model, human_model, pid, combine
-        self.human_fallback = human_fallback
+        self.human_fallback, self.separation = human_fallback, separation or SeparationConfig()
         body = env.body
         chain = body.chain.restricted(list(body.link_names), JOINTS)
         self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
@@ -143,9 +154,14 @@ class SharedWorkspaceControllers:
 
     def controller(self, method: str) -> Controller:
         distance, repulsion = parse_method(method)
+        options = split_options(method)[1]
         obstacles = list(self._fixed)
         if distance != "none":
-            obstacles.append(Obstacle("human", self.human_field(distance), "arm", repulsion=repulsion, moving=True))
+            obstacles.append(Obstacle("human", self.human_field(distance), "arm", repulsion=repulsion, moving=True,
+                                      conservative="margin" in options,
+                                      separation=self.separation if "speed" in options else None))
+        elif options:
+            raise ValueError(f"'{method}': no avoidance of the person takes no options")
         return Controller(self.kinematics, {HAND: "hand"}, obstacles, self.lower, self.upper, self.max_speed,
                           repulsion=repulsion or PRESETS["redsdf"]["task"], pid=self.pid, dt=self.env.config.dt,
                           combine=self.combine)
@@ -161,7 +177,8 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
                                            values["human_model"], combine=values["combine"],
-                                           human_fallback=values["human_fallback"])
+                                           human_fallback=values["human_fallback"],
+                                           separation=SeparationConfig(**values["separation"]))
 
 
 @lru_cache(maxsize=16)
@@ -175,7 +192,7 @@ def _setup(config: HriExperimentConfig, clips: dict) -> str:
     not the methods or the number of episodes, so a run can grow."""
     values = config.to_dict()
     kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "human_fallback", "threads", "seed",
-                                   "combine")}
+                                   "combine", "separation")}
     models = {"self": config.self_model, "human": config.human_model, "fallback": config.human_fallback or ""}
     return json.dumps({**kept, "clips": clips, "identity": identity(models)}, sort_keys=True)
 
@@ -191,7 +208,7 @@ def episode_clip(setup: str, seed: int) -> tuple[str, Clip, Clamped]:
     else:
         from redsdf.motion.pick_place import clip_file
 
-        path = clip_file(clips["generated"], seed)
+        path = clip_file(clips["generated"], seed, clips.get("motion", "pick-place"))
     human = _scene(setup)[0].human_body
     clip, clamped = clamp_to_limits(read_clip(path).for_body(human.joint_names), human.limits, path.stem)
     return path.stem, clip, clamped
@@ -206,14 +223,17 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     clip_name, clip, clamped = episode_clip(setup, seed)
     q, targets, human = env.reset(seed, clip)
     controller.reset()
-    active, held, steps, collision, faults, fallback_steps = 0, 0, 0, None, [], 0
+    motion = MotionEstimator()  # the person's joint and root velocities, from the replayed frames
+    active, held, steps, collision, faults, fallback_steps, slowed = 0, 0, 0, None, [], 0, 0
     previous, jerk = None, 0.0
     distance_ms, step_ms, nearest, errors = [], [], [], []
     for step in range(c.steps):
         answered_before = controllers.fallbacks()
-        command = controller.step(q, {HAND: targets[active]}, observed={"human": human})
+        observed = (*human, motion.update(*human, env.person.stamp_s))
+        command = controller.step(q, {HAND: targets[active]}, observed={"human": observed})
         if command.reason:
             faults.append(command.reason)
+        slowed += command.speed_scale < 1
         fallback_steps += controllers.fallbacks() > answered_before
         result = env.step(command.qdot)
         q, human, steps = result.q, result.human, step + 1
@@ -230,9 +250,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
             nearest.append(command.min_distance)
         hit = result.collision
         if hit is not None:
-            what, contact = hit
-            collision = {"with": what, "links": [contact.link_a, contact.link_b], "depth_m": contact.depth,
-                         "time_s": steps * c.dt}
+            collision = contact_record(*hit, steps * c.dt)
             break
         held = held + 1 if error < c.success_radius else 0
         if held >= c.success_steps:
@@ -245,7 +263,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
         "smoothness": jerk / max(1, c.steps - 1), "distance_ms": float(np.median(distance_ms)),
         "step_ms": float(np.median(step_ms)), "faults": len(faults), "first_fault": faults[0] if faults else "",
-        "fallbacks": fallback_steps, "clip_clamped": clamped.values,
+        "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }
     if trace:
         record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "dt": c.dt}
@@ -257,12 +275,14 @@ def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress
     generated per episode seed in out/clips ({"generated": folder}; made once, kept)."""
     if config.clips:
         return {"files": [str((Path(config.clips) / f"{name}.npz").resolve()) for name, _ in read_clips(config.clips)]}
-    from redsdf.motion.pick_place import PickPlaceConfig, write_clips
+    from redsdf.motion.pick_place import motion_config, write_clips
 
     seeds = list(range(config.seed, config.seed + config.episodes))
-    write_clips(out / "clips", seeds, PickPlaceConfig(duration_s=config.task.episode_s + 2.0), workers=workers,
-                progress=progress)
-    return {"generated": str((out / "clips").resolve())}
+    folder = out / ("clips" if config.motion == "pick-place" else f"clips-{config.motion}")
+    write_clips(folder, seeds, motion_config(config.motion, config.task.episode_s + 2.0), workers=workers,
+                progress=progress, motion=config.motion)
+    generated = {"generated": str(folder.resolve())}
+    return generated if config.motion == "pick-place" else {**generated, "motion": config.motion}
 
 
 def run_experiment(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
@@ -286,11 +306,13 @@ def summarise(records: list[dict]) -> dict[str, dict]:
         summary[method] = {
             "episodes": len(mine), "collisions": len(hits),
             "collisions_with": {what: hits.count(what) for what in ("human", "table", "self")},
+            "human_contacts": contact_kinds([r["collision_detail"] for r in mine]),
             "targets": mean_ci([r["targets_reached"] for r in mine]),
             "all_targets": float(np.mean([r["success"] for r in mine])),
             **control_metrics(mine),
             "fallbacks": int(sum(r.get("fallbacks", 0) for r in mine)),  # episodes run before it was counted: 0
             "clip_clamped": int(sum(r.get("clip_clamped", 0) for r in mine)),
+            "slowed_steps": int(sum(r.get("slowed_steps", 0) for r in mine)),
         }
     return summary
 
@@ -302,10 +324,16 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
         return f"{s['collisions']}/{s['episodes']}" + (f" ({', '.join(parts)})" if parts else "")
 
     return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])), ("# collisions", hits),
+                                    ("# contacts, robot moving towards the person",
+                                     lambda s: str(s.get("human_contacts", {}).get("robot_moving", "-"))),
+                                    ("# contacts, robot at rest or moving away",
+                                     lambda s: str(s.get("human_contacts", {}).get("robot_still", "-"))),
                                     ("# targets (of 9)", lambda s: plus_minus(s["targets"])),
                                     ("All 9 reached", lambda s: f"{100 * s['all_targets']:.1f} %"),
                                     *control_rows(threads), ("Fail-safe stops (steps)", lambda s: str(s["faults"])),
-                                    ("Per-link fallbacks (steps)", lambda s: str(s.get("fallbacks", 0)))])
+                                    ("Per-link fallbacks (steps)", lambda s: str(s.get("fallbacks", 0))),
+                                    ("Attraction slowed by the separation (steps)",
+                                     lambda s: str(s.get("slowed_steps", 0)))])
 
 
 def traced_episode(config: HriExperimentConfig, out: Path, method: str, seed: int, frames: int = 0,
@@ -368,7 +396,7 @@ def run_and_report(config: HriExperimentConfig, out: str | os.PathLike, workers:
 
 
 CSV_COLUMNS = ("method", "seed", "clip", "collision", "targets_reached", "success", "smoothness", "steps",
-               "distance_ms", "step_ms", "faults", "fallbacks", "clip_clamped")
+               "distance_ms", "step_ms", "faults", "fallbacks", "clip_clamped", "slowed_steps")
 
 
 def scene_picture(config: HriExperimentConfig, out: Path, path: Path, time_s: float = 6.0,

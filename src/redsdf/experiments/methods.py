@@ -11,7 +11,9 @@ A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``)
 - ``none``: the PID alone.
 
 A learned distance's method may end in ``+margin`` (``redsdf-cautious+margin``): its queries are conservative, the
-model's measured safety margin subtracted (``Obstacle.conservative``).
+model's measured safety margin subtracted (``Obstacle.conservative``). Beside a person (``experiments.hri``) a
+method may end in ``+speed``: the person is kept at a protective separation distance that grows with its speed
+(``control.separation``).
 """
 
 from __future__ import annotations
@@ -52,18 +54,23 @@ class PoIConfig:
     seed: int = 0
 
 
-MARGIN = "+margin"  # the suffix of a method whose learned field is queried conservatively
+OPTIONS = {  # what a method name may end in, "+option" each
+    "margin": "the learned field queried conservatively, its safety margin subtracted (Obstacle.conservative)",
+    "speed": "a moving person kept at a protective separation distance by its speed (control.separation)",
+}
 
 
-def split_margin(method: str) -> tuple[str, bool]:
-    """(the method without ``+margin``, whether it had it); ValueError where a method without a learned field
-    asks for a margin."""
-    if not method.endswith(MARGIN):
-        return method, False
-    base = method[:-len(MARGIN)]
-    if not base.startswith("redsdf"):
+def split_options(method: str) -> tuple[str, frozenset[str]]:
+    """(the method without its options, its options): ``redsdf-cautious+margin+speed`` -> ("redsdf-cautious",
+    {"margin", "speed"}); ValueError for an unknown option, or a margin asked of a method without a learned field."""
+    base, *options = method.split("+")
+    unknown = [o for o in options if o not in OPTIONS]
+    if unknown:
+        raise ValueError(f"'{method}': unknown option '+{unknown[0]}'; options are "
+                         f"{', '.join('+' + o for o in OPTIONS)}")
+    if "margin" in options and not base.startswith("redsdf"):
         raise ValueError(f"'{method}': only a learned field (redsdf) has a safety margin to query by")
-    return base, True
+    return base, frozenset(options)
 
 
 def parse_method(method: str, presets: dict[str, dict[str, RepulsionConfig]] | None = None
@@ -72,7 +79,7 @@ def parse_method(method: str, presets: dict[str, dict[str, RepulsionConfig]] | N
     whole-body control's); ValueError listing the names for an unknown one. A name may also be
     ``<distance>:<kappa>:<v_bar>`` for a setting of one's own (tuning)."""
     presets = PRESETS if presets is None else presets
-    method = split_margin(method)[0]
+    method = split_options(method)[0]
     if method == "none":
         return "none", None
     if ":" in method:
@@ -93,8 +100,9 @@ def resolved_methods(methods, parse: Callable = parse_method) -> dict[str, dict]
     resolved = {}
     for method in methods:
         distance, repulsion = parse(method)
+        options = split_options(method)[1]
         resolved[method] = {"distance": distance, "repulsion": None if repulsion is None else asdict(repulsion),
-                            "conservative": split_margin(method)[1]}
+                            "conservative": "margin" in options, "speed_aware": "speed" in options}
     return resolved
 
 
@@ -118,7 +126,11 @@ class WholeBodyControllers:
     def controller(self, method: str) -> Controller:
         distance, repulsion = parse_method(method)
         groups, obstacles = self._obstacles_for(distance)
-        if split_margin(method)[1]:
+        options = split_options(method)[1]
+        if "speed" in options:
+            raise ValueError(f"'{method}': whole-body control has no moving person to keep a speed-aware separation "
+                             f"from")
+        if "margin" in options:
             obstacles = [replace(o, conservative=True) for o in obstacles]
         kinematics = PointKinematics(self.body.chain, JOINTS, {**self.hand_points, **groups})
         return Controller(kinematics, {side: f"{side}_hand" for side in HANDS}, obstacles, self.lower, self.upper,

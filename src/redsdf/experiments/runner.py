@@ -14,6 +14,25 @@ import numpy as np
 from redsdf.parallel import map_unordered
 
 EPISODES_FILE = "episodes.jsonl"
+MOVING_TOWARDS = 0.05  # m/s: a robot point closing on what it touched faster than this moved into it; slower, or
+# moving away, it was at rest: ISO/TS 15066 asks that the robot be at rest or slow when a person touches it
+
+
+def contact_record(what: str, contact, time_s: float) -> dict:
+    """What a table keeps of a contact (``envs.bullet.Contact``) with ``what`` ("human", "table", "self") at
+    ``time_s`` seconds: its links and depth, both sides' speeds along its normal (m/s, positive: towards the
+    other) and whether the robot moved into it (``MOVING_TOWARDS``)."""
+    return {"with": what, "links": [contact.link_a, contact.link_b], "depth_m": contact.depth, "time_s": time_s,
+            "robot_speed_mps": round(contact.robot_speed, 4), "other_speed_mps": round(contact.other_speed, 4),
+            "robot_moving": bool(contact.robot_speed > MOVING_TOWARDS)}
+
+
+def contact_kinds(details: list[dict | None]) -> dict[str, int]:
+    """Contacts with the person split by who moved: {"robot_moving": n, "robot_still": n} over contact records
+    (None: no contact; records before speeds were kept count as the robot moving)."""
+    human = [d for d in details if d and d["with"] == "human"]
+    moving = sum(d.get("robot_moving", True) for d in human)
+    return {"robot_moving": moving, "robot_still": len(human) - moving}
 
 
 def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: str | os.PathLike,

@@ -54,10 +54,21 @@ class PickPlaceConfig:
     max_speed: float = 2.5  # rad/s on any joint: well within everyday reaching (peaks of 1 to 3 rad/s)
     max_acceleration: float = 25.0  # rad/s^2 on any joint
     check_every: int = 3  # frames between self-collision checks of the interpolated motion (every key pose too)
+    # Faster and sudden whole-body motion (``fast_motion``); all off by default, which leaves the clips as they were
+    sudden: float = 0.0  # probability that a task goes at three times its pace (a sudden reach)
+    step_along: float = 0.0  # probability, before a task, of a side step along the table (the body slides; the
+    # legs are not animated)
+    step_distance: tuple[float, float] = (0.15, 0.40)  # metres, a side step's length, kept on the table's length
+    step_time: tuple[float, float] = (0.5, 0.9)  # seconds a side step takes
+    swing: float = 0.0  # probability, before a task, of an arm swung out over the table towards the robot and back
+    swing_speed: tuple[float, float] = (4.0, 8.0)  # m/s: the hand's peak speed in a swing, drawn per swing
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0 or self.fps <= 0 or self.max_speed <= 0 or self.max_acceleration <= 0:
             raise ValueError("duration_s, fps, max_speed and max_acceleration must be positive")
+        for name in ("sudden", "step_along", "swing", "back_to_rest", "right_handed"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} is a probability, got {getattr(self, name)}")
 
     @property
     def table_top(self) -> float:
@@ -105,22 +116,72 @@ class PickPlaceGenerator:
         preferred = self.preferred_pose(rng)
         tempo = rng.uniform(*c.tempo)
         handed = "right" if rng.random() < c.right_handed else "left"
-        frames = [preferred[None]]
+        frames, roots = [preferred[None]], [root[None]]
         current, frame_count = preferred, 1
         target_frames = int(np.ceil(c.duration_s * c.fps))
         for attempt in range(200):
             if frame_count >= target_frames:
                 break
-            cycle = self._task(rng, root, current, preferred, handed, tempo)
-            if cycle is None:
-                continue
-            frames.append(cycle)
-            frame_count += len(cycle)
-            current = cycle[-1]
+            if c.step_along and rng.random() < c.step_along:  # drawn only when asked: default clips unchanged
+                path = self._side_step(rng, root)
+                frames.append(np.repeat(current[None], len(path), axis=0))
+                roots.append(path)
+                root, frame_count = path[-1], frame_count + len(path)
+            cycle = self._swing(rng, root, current, preferred, handed) if c.swing and rng.random() < c.swing \
+                else None
+            task = self._task(rng, root, current if cycle is None else cycle[-1], preferred, handed, tempo)
+            for part in (cycle, task):
+                if part is not None:
+                    frames.append(part)
+                    roots.append(np.repeat(root[None], len(part), axis=0))
+                    frame_count += len(part)
+                    current = part[-1]
         else:
             raise RuntimeError(f"could not make a {c.duration_s} s pick-and-place clip for seed {seed}")
         q = np.concatenate(frames)[:target_frames]
-        return Clip(c.fps, self.body.joint_names, q, np.repeat(root[None], len(q), axis=0), body="human")
+        return Clip(c.fps, self.body.joint_names, q, np.concatenate(roots)[:target_frames], body="human")
+
+    def _side_step(self, rng: np.random.Generator, root: np.ndarray) -> np.ndarray:
+        """Root poses (F, 4, 4) of a side step along the table (world y) by a minimum-jerk profile, the body
+        kept behind the table's far edge and within its length (10 cm in from each end)."""
+        c = self.config
+        low, high = c.table_centre[1] - c.table_half_extents[1] + 0.1, c.table_centre[1] + c.table_half_extents[1] - 0.1
+        length = rng.uniform(*c.step_distance) * rng.choice([-1.0, 1.0])
+        goal = float(np.clip(root[1, 3] + length, low, high))
+        path = minimum_jerk(np.array([root[1, 3]]), np.array([goal]), rng.uniform(*c.step_time), c.fps)[1:]
+        poses = np.repeat(root[None], len(path), axis=0)
+        poses[:, 1, 3] = path[:, 0]
+        return poses
+
+    def _swing(self, rng, root, start, preferred, handed) -> np.ndarray | None:
+        """Frames (F, dof) of an arm swung from ``start`` out over the table towards the robot, its hand's peak
+        speed drawn from ``swing_speed``, and brought back to the preferred pose at a brisk pace; None if the
+        drawn point cannot be reached cleanly."""
+        c = self.config
+        side = handed if rng.random() < 0.7 else ("left" if handed == "right" else "right")
+        sign = 1.0 if side == "left" else -1.0
+        edge = root[0, 3] - (c.table_centre[0] + c.table_half_extents[0])
+        local = np.array([edge + rng.uniform(0.35, 0.6), sign * rng.uniform(-0.1, 0.35),
+                          c.table_top - PELVIS_HEIGHT + rng.uniform(0.15, 0.40), 1.0])
+        goal = self.reach(start, side, (root @ local)[:3], root, preferred)
+        if goal is None or self.body.in_collision(goal):
+            return None
+        travel = float(np.linalg.norm(self._hand(goal, side, root) - self._hand(start, side, root)))
+        out = self._timed(start, goal, 1.875 * travel / rng.uniform(*c.swing_speed))
+        back = self._timed(goal, preferred, 3 * 1.875 * travel / rng.uniform(*c.swing_speed))
+        frames = np.concatenate([out, np.repeat(goal[None], int(round(rng.uniform(0.1, 0.3) * c.fps)), axis=0), back])
+        if any(self.body.in_collision(f) for f in frames[:: c.check_every]):
+            return None
+        return frames
+
+    def _timed(self, a: np.ndarray, b: np.ndarray, duration: float) -> np.ndarray:
+        """Minimum-jerk frames (F, dof) from a to b after a, over ``duration`` seconds stretched to the joint
+        limits of speed and acceleration (``_duration``'s bounds)."""
+        c = self.config
+        delta = float(np.abs(b - a).max())
+        duration = max(duration, 1.875 * delta / c.max_speed, np.sqrt(5.774 * delta / c.max_acceleration),
+                       2.0 / c.fps)
+        return minimum_jerk(a, b, duration, c.fps)[1:]
 
     def _stance(self, rng: np.random.Generator) -> np.ndarray:
         """(4, 4) world pose of the body frame: behind the table's far edge, facing the robot (-x)."""
@@ -169,10 +230,11 @@ class PickPlaceGenerator:
         if any(self.body.in_collision(k) for k in keys[1:]):
             return None
         hand_path = [self._hand(k, side, root) for k in keys]
+        pace = tempo / 3 if c.sudden and rng.random() < c.sudden else tempo
         frames = []
         for k in range(1, len(keys)):
             travel = float(np.linalg.norm(hand_path[k] - hand_path[k - 1]))
-            duration = self._duration(keys[k - 1], keys[k], travel, tempo * rng.uniform(0.9, 1.1))
+            duration = self._duration(keys[k - 1], keys[k], travel, pace * rng.uniform(0.9, 1.1))
             frames.append(minimum_jerk(keys[k - 1], keys[k], duration, c.fps)[1:])
             if k - 1 in holds:  # the hand stays on the object (or at the side) a moment
                 frames.append(np.repeat(keys[k][None], int(round(holds[k - 1] * c.fps)), axis=0))
@@ -262,6 +324,29 @@ class PickPlaceGenerator:
         return q if np.linalg.norm(goal - final) < tolerance else None
 
 
+def fast_motion(duration_s: float = 32.0) -> PickPlaceConfig:
+    """Faster and sudden whole-body motion at the same table: tempo up to 3 times the everyday pace, a third of the
+    tasks sudden (three times faster again, bounded by the joints' limits), side steps along the table before a
+    quarter of the tasks, and arm swings out towards the robot with the hand at 4 to 8 m/s before a third; at
+    60 frames per second, so that a swing is seen by every 60 Hz control step. Joint limits of speed and
+    acceleration are those of fast human arm motion (throwing reaches 20 rad/s and thousands of rad/s^2 at the
+    elbow; here 20 rad/s and 600 rad/s^2)."""
+    return PickPlaceConfig(duration_s=duration_s, fps=60.0, tempo=(0.33, 1.0), sudden=0.3, step_along=0.25,
+                           swing=0.3, max_speed=20.0, max_acceleration=600.0)
+
+
+MOTIONS = ("pick-place", "fast")  # the generated motions by name: PickPlaceConfig() and fast_motion()
+
+
+def motion_config(motion: str, duration_s: float = 32.0) -> PickPlaceConfig:
+    """The generator's configuration of a motion named in ``MOTIONS``; InputError for another name."""
+    if motion == "pick-place":
+        return PickPlaceConfig(duration_s=duration_s)
+    if motion == "fast":
+        return fast_motion(duration_s)
+    raise InputError(f"unknown motion '{motion}'; motions are {', '.join(MOTIONS)}")
+
+
 def minimum_jerk(a: np.ndarray, b: np.ndarray, duration: float, fps: float) -> np.ndarray:
     """Frames (F, dof) from pose a to pose b (dof,) over ``duration`` seconds at ``fps``, first and last
     included: q(t) = a + (b - a)(10 s^3 - 15 s^4 + 6 s^5), s = t / duration (Flash and Hogan's profile)."""
@@ -286,17 +371,17 @@ def _generated(config: dict, seed: int, path: str) -> str:
     return path
 
 
-def clip_file(folder, seed: int):
-    """The file name a generated clip of ``seed`` gets in ``folder``."""
+def clip_file(folder, seed: int, motion: str = "pick-place"):
+    """The file name a generated clip of ``seed`` and ``motion`` (``MOTIONS``) gets in ``folder``."""
     from pathlib import Path
 
-    return Path(folder) / f"pick-place-{seed:07d}.npz"
+    return Path(folder) / f"{motion}-{seed:07d}.npz"
 
 
 def write_clips(folder, seeds: list[int], config: PickPlaceConfig | None = None, workers: int = 1,
-                progress: bool = True) -> list:
-    """Clips of ``seeds`` in ``folder`` (``clip_file``); clips already there are kept, so a run resumes.
-    Returns their paths in seed order."""
+                progress: bool = True, motion: str = "pick-place") -> list:
+    """Clips of ``seeds`` in ``folder`` (``clip_file``), made by ``config`` (default: ``motion_config(motion)``);
+    clips already there are kept, so a run resumes. Returns their paths in seed order."""
     import sys
     from dataclasses import asdict
     from pathlib import Path
@@ -306,8 +391,8 @@ def write_clips(folder, seeds: list[int], config: PickPlaceConfig | None = None,
     from redsdf.parallel import map_unordered
 
     Path(folder).mkdir(parents=True, exist_ok=True)
-    values = asdict(config or PickPlaceConfig())
-    paths = [clip_file(folder, s) for s in seeds]
+    values = asdict(config or motion_config(motion))
+    paths = [clip_file(folder, s, motion) for s in seeds]
     pending = [(values, s, str(p)) for s, p in zip(seeds, paths) if not p.is_file()]
     bar = tqdm(total=len(paths), initial=len(paths) - len(pending), desc="clips", unit="clip", disable=not progress,
                file=sys.stderr, dynamic_ncols=True)

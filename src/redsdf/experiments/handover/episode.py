@@ -8,6 +8,7 @@ import numpy as np
 from redsdf.envs.hri import HAND
 from redsdf.experiments.handover.scene import HandoverExperimentConfig, HandoverScene
 from redsdf.experiments.handover.tracker import SimulatedTracker
+from redsdf.experiments.runner import contact_record
 from redsdf.motion.clip import clamp_to_limits
 from redsdf.motion.handover import HandoverMotion
 from redsdf.perception.ik import KeypointFitter
@@ -117,9 +118,9 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
         if observer is not None:
             observer(step + 1, scene, q, trace[-1])
         bar.update(1)
-        hit = outcome.contacts.get("human") or outcome.contacts.get("self")
-        if hit:
-            contact = f"{hit[0].link_a} - {hit[0].link_b}"
+        what = next((w for w in ("human", "self") if outcome.contacts.get(w)), None)
+        if what:
+            contact = contact_record(what, outcome.contacts[what][0], (step + 1) * c.task.dt)
             break
     bar.close()
     record = summarise(trace, c, phases.handed_over_s, contact, reasons, scene.point_count)
@@ -137,7 +138,7 @@ def _estimator(fitter: KeypointFitter):
 
 
 def summarise(trace: list[dict], config: HandoverExperimentConfig, handed_over_s: float | None,
-              contact: str | None, reasons: dict, point_count: int) -> dict:
+              contact: dict | None, reasons: dict, point_count: int) -> dict:
     """The episode's numbers: did the object pass, how close the points came to the person before the final
     approach (true pose: learned field and exact distance), what the watchdog did, and what each stage took."""
     before = [r for r in trace if r["phase"] == "approach"]
@@ -163,7 +164,8 @@ def summarise(trace: list[dict], config: HandoverExperimentConfig, handed_over_s
     return {
         "handed_over": handed_over_s is not None,
         "handed_over_s": None if handed_over_s is None else round(handed_over_s, 3),
-        "final_approach_s": next((r["t"] for r in final), None), "contact": contact,
+        "final_approach_s": next((r["t"] for r in final), None),
+        "contact": None if contact is None else " - ".join(contact["links"]), "contact_detail": contact,
         "steps": len(trace),
         "approach_min_learned": groups(before, "learned"), "approach_min_exact": groups(before, "exact"),
         "final_min_exact": groups(final, "exact"), "retreat_min_exact": groups(after, "exact"),

@@ -94,7 +94,7 @@ def summarise_episodes(records: list[dict], config: HandoverExperimentConfig) ->
     """Over the episodes: how many handed the object over, touched, or let a point into the keep-out level set
     before the final approach; the closest approach before it; the time to hand over; each stage's time (the
     median of the episodes' medians)."""
-    from redsdf.experiments.runner import mean_ci
+    from redsdf.experiments.runner import contact_kinds, mean_ci
 
     count = len(records)
     closest = [min(r["approach_min_exact"].values()) for r in records]
@@ -104,6 +104,7 @@ def summarise_episodes(records: list[dict], config: HandoverExperimentConfig) ->
                       for q in ("median", "p95")} for stage in records[0]["timing_ms"]}
     return {"episodes": count, "handed_over": sum(r["handed_over"] for r in records),
             "contacts": sum(r["contact"] is not None for r in records),
+            "human_contacts": contact_kinds([r.get("contact_detail") for r in records]),
             "entered_keep_out_before_final": sum(r["entered_keep_out_before_final"] for r in records),
             "closest_before_final_m": {"min": round(min(closest), 4), "median": round(float(np.median(closest)), 4)},
             "closest_in_final_m": {g: {"min": round(min(r["final_min_exact"][g] for r in records), 4),
@@ -128,6 +129,8 @@ def format_table(summary: dict) -> str:
     rows = [("episodes", str(n)),
             ("object handed over", f"{summary['handed_over']}/{n}"),
             ("contact with the person or itself", f"{summary['contacts']}/{n}"),
+            ("contact with the person, the robot moving towards them / at rest or moving away",
+             " / ".join(str(summary.get("human_contacts", {}).get(k, "-")) for k in ("robot_moving", "robot_still"))),
             (f"a point inside the {100 * summary['keep_out']:.0f} cm level set before the final approach (exact "
              "distance, true pose)", f"{summary['entered_keep_out_before_final']}/{n}"),
             ("closest point of interest before the final approach: min / median (cm)",
