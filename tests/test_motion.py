@@ -83,6 +83,60 @@ def test_generated_motion_reaches_the_table(human, short_clip):
     assert hands[on_table][:, 2].min() > config.table_top  # above the top where over the table
 
 
+@pytest.fixture(scope="module")
+def fast_clip(human):
+    from redsdf.motion.pick_place import fast_motion
+
+    config = fast_motion(duration_s=8.0)
+    return config, PickPlaceGenerator(config, human).clip(5)  # a seed with a side step and a swing in 8 s
+
+
+def _hand_speeds(human, clip) -> np.ndarray:
+    """(frames - 1,) m/s: the faster hand's grasp point between frames."""
+    from redsdf.motion.pick_place import GRASP_POINT
+
+    links = clip.root.astype(np.float64)[:, None] @ human.link_poses(clip.q.astype(np.float64))
+    speeds = [np.linalg.norm(np.diff((links[:, human.link_names.index(f"{side}_hand")] @ np.append(GRASP_POINT, 1))
+                                     [:, :3], axis=0), axis=1) * clip.fps for side in ("left", "right")]
+    return np.max(speeds, axis=0)
+
+
+def test_fast_motion_swings_steps_and_stays_human(human, fast_clip, short_clip):
+    """The fast motions: hands swung at several m/s (at most the drawn 8 m/s), side steps that keep the person
+    behind the table and along its length, within the joint limits and the raised speed and acceleration bounds,
+    free of self-collision, and the same for the same seed; everyday pick-and-place stays far slower."""
+    config, clip = fast_clip
+    assert clip.fps == 60.0 and clip.frames == int(np.ceil(config.duration_s * config.fps))
+    human.check_q(clip.q)
+    speed = np.diff(clip.q.astype(np.float64), axis=0) * clip.fps
+    assert np.abs(speed).max() <= config.max_speed * 1.01
+    assert np.abs(np.diff(speed, axis=0) * clip.fps).max() <= config.max_acceleration * 1.05
+    hands = _hand_speeds(human, clip)
+    assert 3.0 < hands.max() <= 8.0 * 1.1, f"fastest hand {hands.max():.2f} m/s"
+    everyday = _hand_speeds(human, short_clip[1])
+    assert everyday.max() < 2.0 < hands.max()
+    y = clip.root[:, 1, 3]
+    assert np.ptp(y) > 0.1, "the person stepped along the table"
+    low = config.table_centre[1] - config.table_half_extents[1]
+    assert (y >= low + 0.1 - 1e-6).all() and (y <= low + 2 * config.table_half_extents[1] - 0.1 + 1e-6).all()
+    far_edge = config.table_centre[0] + config.table_half_extents[0]
+    assert (clip.root[:, 0, 3] > far_edge).all()
+    colliding = [k for k, q in enumerate(clip.q[::2]) if human.in_collision(q.astype(np.float64))]
+    assert not colliding, f"self-collision at frames {[2 * k for k in colliding[:5]]}"
+    assert np.array_equal(PickPlaceGenerator(config, human).clip(5).root, clip.root)
+
+
+def test_motions_are_named():
+    from redsdf.motion.pick_place import MOTIONS, motion_config
+
+    assert motion_config("pick-place", 5.0) == PickPlaceConfig(duration_s=5.0)
+    assert motion_config("fast").swing > 0 and set(MOTIONS) == {"pick-place", "fast"}
+    with pytest.raises(InputError, match="unknown motion 'slow'"):
+        motion_config("slow")
+    with pytest.raises(ValueError, match="probability"):
+        PickPlaceConfig(swing=1.5)
+
+
 def test_amass_root_matches_smpl(rng=np.random.default_rng(0)):
     """root @ (Rx v) equals SMPL's R (v - j0) + j0 + trans for canonical points v."""
     rotvec, trans, pelvis = rng.normal(size=3), rng.normal(size=3), np.array([0.0, -0.2, 0.02])

@@ -117,18 +117,44 @@ def test_a_person_closing_fast_pushes_harder_than_a_still_one():
 
 
 def test_speed_scaling_slows_the_attraction_not_the_push():
-    separation = SeparationConfig(reaction_s=0.05, stopping_s=0.1, slow_within_m=0.2)
+    """The attraction pulls the point towards the person: the separation beyond S_p (the person's 0.2 m/s and the
+    robot's own approach under the attraction) sets the factor on the attraction; the push stays eq. 6's at d - S_h."""
     q = np.array([0.25, 0.0, 0.0])
-    target = {"hand": np.array([-0.5, 0.0, 0.0])}  # the target lies beyond the person: the attraction pulls in
-    motion = BodyMotion(np.zeros(0), np.array([0.2, 0.0, 0.0]), np.zeros(3))  # S_p = 0.2 * 0.15 = 0.03 m
-    step = _controller(separation).step(q, target, observed={"person": (np.zeros(0), np.eye(4), motion)})
-    assert step.speed_scale == pytest.approx((0.15 - 0.03) / 0.2, abs=1e-5)
+    target = {"hand": q - np.array([0.01, 0.0, 0.0])}  # 1 cm towards the person: a slow attraction
+    motion = BodyMotion(np.zeros(0), np.array([0.2, 0.0, 0.0]), np.zeros(3))  # S_h = 0.2 * 0.15 = 0.03 m
+    observed = {"person": (np.zeros(0), np.eye(4), motion)}
+    step = _controller(SeparationConfig(reaction_s=0.05, stopping_s=0.1, slow_within_m=0.2)).step(q, target, observed)
     unscaled = _controller(SeparationConfig(reaction_s=0.05, stopping_s=0.1, slow_within_m=None)).step(
-        q, target, observed={"person": (np.zeros(0), np.eye(4), motion)})
-    push = 1.0 / 0.2 * (0.2 - 0.12)
+        q, target, observed)
+    push = 1.0 / 0.2 * (0.2 - 0.12)  # eq. 6 at d - S_h = 0.12 m
     attraction = unscaled.qdot[0] - push
+    robot_speed = -attraction  # towards the box (-x)
+    assert robot_speed > 0.1
+    assert step.speed_scale == pytest.approx((0.15 - 0.03 - robot_speed * (0.05 + 0.1 / 2)) / 0.2, abs=1e-4)
+    assert 0 < step.speed_scale < 1
     assert_close(step.qdot[0], push + step.speed_scale * attraction, 1e-5, "push kept, attraction scaled")
-    assert attraction < 0
+
+
+def test_the_speed_bound_holds_every_point_of_a_moving_person(person):
+    """No point of the person's surface moves faster than ``speed_bound`` says, and the bound is not loose by
+    more than a few times (it decides how far the controller must ask)."""
+    body = person.groups
+    rng = np.random.default_rng(5)
+    q = np.clip(np.zeros(person.dof), person.joint_limits[:, 0] + 0.2, person.joint_limits[:, 1] - 0.2)
+    q_rate = rng.uniform(-2, 2, person.dof)
+    h = 1e-4
+    poses = person._pose_chain.forward(torch.tensor(np.stack([q, q + h * q_rate]), dtype=torch.float64))
+    fastest = 0.0
+    for k, group in enumerate(body):
+        if group.surface is None:
+            continue
+        frame = person._frames[k]
+        local = torch.cat([group.surface.double(), torch.ones(len(group.surface), 1, dtype=torch.float64)], dim=1)
+        moved = (poses[1, frame] @ local.T - poses[0, frame] @ local.T)[:3].T / h
+        fastest = max(fastest, float(moved.norm(dim=1).max()))
+    bound = person.speed_bound(q, q_rate)
+    assert fastest <= bound <= 4 * fastest, f"fastest surface point {fastest:.2f} m/s, bound {bound:.2f}"
+    assert person.speed_bound(q, np.zeros(person.dof)) == 0.0
 
 
 def test_a_separation_without_the_persons_motion_stops_the_robot():

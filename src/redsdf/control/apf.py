@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from redsdf.control.separation import BodyMotion, SeparationConfig, approach
+from redsdf.control.separation import BodyMotion, SeparationConfig, approach, reach_cutoff
 from redsdf.model.field import Field
 
 log = logging.getLogger(__name__)
@@ -193,14 +193,13 @@ class Controller:
             self.weights = np.where(finite, self.max_speed / self.max_speed[finite].max(), 1.0)
         self.pids = {hand: PID(pid or PIDConfig()) for hand in self.hands}
         self._last_fault = ""
-        self._previous_qdot = np.zeros(len(self.joint_names))  # the robot's velocity as last commanded
         self._field_q = [None if o.moving else self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
                            for o in self.obstacles]
         # beyond kappa (plus a point's clearance, plus the margin a conservative query subtracts) nothing pushes: a
         # field may answer there by a cheaper value (Field.distance's cutoff)
-        # (a separation's push reaches as far as the approach speed makes it: no cutoff then)
-        self._cutoffs = [float("inf") if o.separation is not None else (o.repulsion or self.repulsion).kappa
+        # (a separation's push reaches farther, as far as the person's speed takes it: ``reach_cutoff`` each step)
+        self._cutoffs = [(o.repulsion or self.repulsion).kappa
                          + (0.0 if o.clearance is None else float(np.max(o.clearance)))
                          + (o.field.safety_margin if o.conservative else 0.0) for o in self.obstacles]
 
@@ -218,7 +217,6 @@ class Controller:
     def reset(self) -> None:
         for pid in self.pids.values():
             pid.reset()
-        self._previous_qdot = np.zeros(len(self.joint_names))
 
     def step(self, q: np.ndarray, targets: dict[str, np.ndarray],
              observed: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> ControlStep:
@@ -240,12 +238,10 @@ class Controller:
             if reason != self._last_fault:  # once per fault, not 60 times a second
                 log.warning("control step stopped the robot: %s", reason)
             self._last_fault = reason
-            self._previous_qdot = np.zeros(len(self.joint_names))
             return ControlStep(np.zeros(len(self.joint_names)), reason=reason,
                                step_ms=(time.perf_counter() - start) * 1e3)
         step.step_ms = (time.perf_counter() - start) * 1e3
         self._last_fault = ""
-        self._previous_qdot = step.qdot.copy()
         return step
 
     def _checked(self, q: np.ndarray) -> np.ndarray:
@@ -289,10 +285,12 @@ class Controller:
                 raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
             obstacle_ms[obstacle.name] = (time.perf_counter() - start_query) * 1e3
             nearest[obstacle.name] = float(distance.min()) if len(distance) else float("inf")
-            if person_speed is not None and len(distance):  # pushed as if nearer by the protective distance
-                robot_speed = self._approach_speed(points[obstacle.points][1], gradient)
-                distance = distance - obstacle.separation.protective_distance(person_speed, robot_speed)
-                speed_scale = min(speed_scale, obstacle.separation.speed_scale(float(distance.min())))
+            if person_speed is not None and len(distance):  # the person where it will be once the robot stopped
+                separation = obstacle.separation
+                distance = distance - separation.person_distance(person_speed)
+                robot_speed = self._approach_speed(points[obstacle.points][1], gradient, self.weights * attraction)
+                margin = float((distance - separation.robot_distance(robot_speed)).min())
+                speed_scale = min(speed_scale, separation.speed_scale(margin))
                 closing[obstacle.name] = float(person_speed.max())
             pushes.setdefault(obstacle.points, []).append((repulsive_velocity(distance, gradient, repulsion),
                                                           distance < repulsion.kappa))
@@ -314,10 +312,11 @@ class Controller:
                            scale=scale, obstacle_ms=obstacle_ms, nearest=nearest, speed_scale=speed_scale,
                            approach=closing)
 
-    def _approach_speed(self, jacobian: torch.Tensor, gradient: torch.Tensor) -> torch.Tensor:
-        """(P,) m/s: how fast each point closes on an obstacle under the last command, from the points'
-        Jacobians (P, 3, dof) and the obstacle's distance gradients (P, 3) there."""
-        velocity = torch.einsum("pkd,d->pk", jacobian, torch.from_numpy(self._previous_qdot)).float()
+    @staticmethod
+    def _approach_speed(jacobian: torch.Tensor, gradient: torch.Tensor, qdot: np.ndarray) -> torch.Tensor:
+        """(P,) m/s: how fast each point closes on an obstacle under joint velocities qdot (dof,), from the
+        points' Jacobians (P, 3, dof) and the obstacle's distance gradients (P, 3) there."""
+        velocity = torch.einsum("pkd,d->pk", jacobian, torch.from_numpy(qdot)).float()
         return -(velocity * gradient).sum(dim=1)
 
     @staticmethod
@@ -338,4 +337,7 @@ class Controller:
         if not rest or not isinstance(rest[0], BodyMotion):
             raise ValueError(f"moving obstacle '{obstacle.name}' keeps a separation by its speed: observe its "
                              f"motion too (q, pose, BodyMotion)")
-        return approach(obstacle.field, x, np.asarray(field_q), pose, rest[0], conservative=obstacle.conservative)
+        field_q, motion = np.asarray(field_q), rest[0]
+        cutoff = reach_cutoff(obstacle.field, field_q, motion, cutoff, obstacle.separation)
+        return approach(obstacle.field, x, field_q, pose, motion, conservative=obstacle.conservative,
+                        cutoff=None if cutoff == float("inf") else cutoff)

@@ -10,10 +10,10 @@ v_h the person's approach speed, v_r the robot's, T_r its reaction time, T_s its
 it travels while stopping, C the intrusion distance and Z the uncertainties. Here every term is per point of
 interest: v_h is the rate at which the person's distance at that point shrinks (``Field.distance_rate`` through
 the person's field, plus its base frame's motion), v_r the point's own speed towards the person under the last
-command, S_s = v_r T_s / 2 (constant deceleration), C the field's safety margin (a conservative query) and Z the
-person's estimate's error. The point is then pushed as eq. 5-6 push a point at distance d - S_p, and the
-attraction to the target slows down as the smallest d - S_p falls below ``slow_within_m`` (the push away from
-the person is never slowed: it is what opens the separation again).
+attraction, S_s = v_r T_s / 2 (constant deceleration), C the field's safety margin (a conservative query) and Z the
+person's estimate's error. A point is pushed as eq. 5-6 push a point at d - S_h - Z, the person where it will
+be by the time the robot has stopped; the attraction to the target slows down as the smallest d - S_p falls
+below ``slow_within_m`` (the push away from the person is never slowed: it is what opens the separation again).
 
 The person's motion comes from filtered differences of successive estimates (``MotionEstimator``): a replayed
 clip's frames or a tracker's fits alike. Knows no simulator.
@@ -46,12 +46,26 @@ class SeparationConfig:
         if self.slow_within_m is not None and self.slow_within_m <= 0:
             raise ValueError(f"slow_within_m must be positive or None, got {self.slow_within_m}")
 
+    @property
+    def look_ahead_s(self) -> float:
+        """T_r + T_s: how long the person goes on closing before the robot has reacted and stopped."""
+        return self.reaction_s + self.stopping_s
+
+    def person_distance(self, person_speed: torch.Tensor) -> torch.Tensor:
+        """S_h + Z (P,) metres for the person's approach speeds (P,) m/s (moving apart counts as 0): the push
+        treats the person as this much nearer."""
+        return person_speed.clamp(min=0) * self.look_ahead_s + self.estimate_error_m
+
+    def robot_distance(self, robot_speed: torch.Tensor) -> torch.Tensor:
+        """S_r + S_s (P,) metres for the robot's approach speeds (P,) m/s under its attraction (moving apart
+        counts as 0): what speed scaling adds. Kept out of the push, where the robot's own speed would feed
+        back into the command that makes it (a push that stops the approach removes its own cause, the next
+        step approaches again: a period-2 oscillation)."""
+        return robot_speed.clamp(min=0) * (self.reaction_s + self.stopping_s / 2)
+
     def protective_distance(self, person_speed: torch.Tensor, robot_speed: torch.Tensor) -> torch.Tensor:
-        """S_p (P,) metres for approach speeds (P,) m/s of the person and of the robot (negative: moving apart,
-        counted as 0); the safety margin C is the conservative query's, not added here."""
-        v_h, v_r = person_speed.clamp(min=0), robot_speed.clamp(min=0)
-        return (v_h * (self.reaction_s + self.stopping_s) + v_r * self.reaction_s + v_r * self.stopping_s / 2
-                + self.estimate_error_m)
+        """S_p (P,) metres (module docstring); the safety margin C is the conservative query's, not added here."""
+        return self.person_distance(person_speed) + self.robot_distance(robot_speed)
 
     def speed_scale(self, separation: float) -> float:
         """The factor on the attraction for the smallest d - S_p (metres): 1 beyond ``slow_within_m``, 0 at or
@@ -117,8 +131,22 @@ class MotionEstimator:
         return self.motion
 
 
+def reach_cutoff(field, q: np.ndarray, motion: BodyMotion, base: float, config: SeparationConfig) -> float:
+    """Metres: beyond this distance no point of interest can be pushed this step, however the body moves within
+    its bound: ``base`` (kappa and any margins) plus the fastest any point of the body can close
+    (``LinkField.speed_bound`` and the base frame's twist over the body's reach) times T_r + T_s, plus Z. Infinite
+    for a field without a speed bound (every point is then asked)."""
+    bound = getattr(field, "speed_bound", None)
+    if bound is None:
+        return float("inf")
+    reach = float(np.linalg.norm(field.centre)) + float(field.radius)
+    carried = float(np.linalg.norm(motion.linear)) + float(np.linalg.norm(motion.angular)) * reach
+    return base + (bound(q, motion.q_rate) + carried) * config.look_ahead_s + config.estimate_error_m
+
+
 def approach(field, x: torch.Tensor, q: np.ndarray, pose: torch.Tensor, motion: BodyMotion,
-             conservative: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+             conservative: bool = False, cutoff: float | None = None
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A moving body's distance to points x (P, 3) of the robot's base frame, and how fast it closes on them.
 
     Args:
@@ -127,13 +155,15 @@ def approach(field, x: torch.Tensor, q: np.ndarray, pose: torch.Tensor, motion: 
         q: (dof,) the body's configuration; pose: (4, 4) float32, its base frame in the robot's.
         motion: its joints' velocities and its base frame's twist (``MotionEstimator``).
         conservative: subtract the field's safety margin from the distance.
+        cutoff: as for ``Field.distance``: beyond it a cheaper answer, at least the cutoff, with rate 0
+            (``reach_cutoff``).
     Returns:
         distance (P,) metres, gradient (P, 3) in the robot's base frame, and approach speed (P,) m/s: -d distance
         / dt at each (still) point, positive where the body closes on it.
     """
     rotation, translation = pose[:3, :3], pose[:3, 3]
     distance, gradient, rate = field.distance_rate((x - translation) @ rotation, q, motion.q_rate,
-                                                   conservative=conservative)
+                                                   conservative=conservative, cutoff=cutoff)
     gradient = gradient @ rotation.T
     # the base frame's motion carries the whole body: the body point now at x moves at linear + angular x (x - origin)
     linear = torch.as_tensor(np.asarray(motion.linear, dtype=np.float32))

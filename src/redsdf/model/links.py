@@ -194,6 +194,24 @@ class LinkField(Field):
         outputs = (distance, gradient, q_gradient)
         return outputs if as_torch else tuple(t.detach().cpu().numpy() for t in outputs)
 
+    def speed_bound(self, q, q_rate) -> float:
+        """m/s: at least the speed of every point of the body, in its base frame, as its joints move at q_rate
+        (dof,) rad/s or m/s from q (dof,): each group's frame's speed plus its turn rate times the farthest its
+        bounding sphere reaches from the frame's origin (by a difference of 1e-3 rad, plus 10 %). What a
+        controller's cutoff must grow by per second of look-ahead, so that the points it skips cannot be reached."""
+        q_t = torch.as_tensor(np.asarray(q, dtype=np.float64)).reshape(1, -1)
+        rate = torch.as_tensor(np.asarray(q_rate, dtype=np.float64)).reshape(1, -1)
+        fastest = float(rate.abs().max()) if rate.numel() else 0.0
+        if fastest == 0.0:
+            return 0.0
+        step = 1e-3 / fastest
+        poses = self._pose_chain.forward(torch.cat([q_t, q_t + step * rate]).float())[:, self._frames].double()
+        moved = (poses[1, :, :3, 3] - poses[0, :, :3, 3]).norm(dim=1) / step  # (G,) each frame's origin
+        turn = poses[1, :, :3, :3] @ poses[0, :, :3, :3].transpose(1, 2)
+        angle = torch.arccos(((turn.diagonal(dim1=1, dim2=2).sum(dim=1) - 1) / 2).clamp(-1, 1)) / step
+        reach = self._group_centres.double().norm(dim=1) + self._group_radii.double()
+        return 1.1 * float((moved + angle * reach).max())
+
     def _query_rate(self, x: torch.Tensor, q: torch.Tensor, q_rate: torch.Tensor, cutoff: float):
         """The rate in closed form: (d distance / d q) q_rate, the q-gradient of ``distance_with_q_gradient``."""
         distance, gradient, parts = self._compose(x, q, gradient=True, cutoff=cutoff)
