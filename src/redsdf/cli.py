@@ -427,7 +427,7 @@ def cmd_handover(args) -> None:
     config = HandoverExperimentConfig(seed=args.seed, episodes=args.episodes,
                                       task=HandoverConfig(episode_s=args.seconds, human_height=args.height),
                                       tracker=tracker, keep_out=args.keep_out, human_model=args.human_model,
-                                      threads=args.threads)
+                                      threads=args.threads, clips=args.clips)
     summary = run_and_report(config, args.out, workers=args.workers, pictures=not args.no_pictures,
                              progress=not args.quiet)
     print(format_table(summary), end="")
@@ -699,6 +699,8 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--seed", type=int, default=0, help="the first episode's seed: the person's stance and reach, "
                     "the tracker's noise")
     ho.add_argument("--episodes", type=int, default=1, help="episodes on seeds SEED, SEED + 1, ... (resumable)")
+    ho.add_argument("--clips", metavar="DIR", help="the person replays your clips (redsdf clip files, e.g. from "
+                    "redsdf clips --bvh) instead of a generated handover; episode k plays clip k mod their number")
     ho.add_argument("--workers", type=int, help="local processes (default: all cores, at most one per episode)")
     ho.add_argument("--seconds", type=float, default=10.0, help="episode length")
     ho.add_argument("--format", default="azure-kinect", choices=tuple(KEYPOINT_FORMATS), help="the tracker's keypoints")

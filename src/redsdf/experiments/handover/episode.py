@@ -79,8 +79,8 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
 
     scene = scene or HandoverScene(config)
     env, c = scene.env, config
-    clip, clamped = clamp_to_limits(HandoverMotion(c.motion).clip(seed).for_body(env.human_body.joint_names),
-                                    env.human_body.limits, f"handover {seed}")
+    name, clip = episode_clip(c, seed)
+    clip, clamped = clamp_to_limits(clip.for_body(env.human_body.joint_names), env.human_body.limits, name)
     tracker = SimulatedTracker(c.tracker, env.human_body, clip, seed, c.task.episode_s)
     q, _ = env.reset(clip)
     loop = scene.loop
@@ -124,8 +124,19 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
             break
     bar.close()
     record = summarise(trace, c, phases.handed_over_s, contact, reasons, scene.point_count)
-    return {"method": "handover", "seed": seed, **record, "faults": faults, "fallbacks": fallback_steps,
+    return {"method": "handover", "seed": seed, "clip": name, **record, "faults": faults, "fallbacks": fallback_steps,
             "clip_clamped": clamped.values, "trace": trace}
+
+
+def episode_clip(config: HandoverExperimentConfig, seed: int):
+    """(name, clip) the person plays in the episode of ``seed``: a generated handover, or the user's clip number
+    (seed - first seed) mod their count (``config.clips``)."""
+    if not config.clips:
+        return f"handover {seed}", HandoverMotion(config.motion).clip(seed)
+    from redsdf.motion.clip import read_clips
+
+    clips = read_clips(config.clips)  # InputError for a folder without clips
+    return clips[(seed - config.seed) % len(clips)]
 
 
 def _estimator(fitter: KeypointFitter):

@@ -28,6 +28,8 @@ class HandoverExperimentConfig:
     episodes: int = 1
     task: HandoverConfig = field(default_factory=HandoverConfig)
     motion: HandoverMotionConfig = field(default_factory=HandoverMotionConfig)
+    clips: str | None = None  # a folder of the user's clips (imported motion capture): episode k plays clip
+    # (seed - first seed) mod their number instead of a generated handover; the person need not offer anything
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     fit: KeypointFitConfig = field(default_factory=lambda: KeypointFitConfig(frame_budget_s=None))  # iterations
     # capped by count, not time: an episode must come out the same on a loaded machine (its times are still timed)
