@@ -189,7 +189,9 @@ def test_contacts_tell_a_robot_driven_into_a_person_from_a_person_striking_a_rob
     from redsdf.envs.hri import SharedWorkspaceConfig
     from redsdf.experiments.hri import HriExperimentConfig, _scene, _setup, format_table, run_episode, summarise
 
-    driven = run_episode(scripted_setup, "none", 1)["collision_detail"]
+    record = run_episode(scripted_setup, "none", 1)
+    assert sum(record["smoothness_terms"].values()) == pytest.approx(record["smoothness"], rel=1e-6, abs=1e-9)
+    driven = record["collision_detail"]
     assert driven["with"] == "human" and driven["robot_moving"], driven
     assert driven["robot_speed_mps"] > 0.1 and driven["other_speed_mps"] == 0.0, driven
     env = _scene(scripted_setup)[0]

@@ -407,7 +407,8 @@ def cmd_hri(args) -> None:
                                   slow_within_m=args.slow_within if args.slow_within > 0 else None)
     config = HriExperimentConfig(episodes=args.episodes, seed=args.seed, self_model=args.self_model,
                                  human_model=args.human_model, clips=args.clips, combine=args.combine,
-                                 motion=args.motion, separation=separation,
+                                 motion=args.motion, separation=separation, profile=args.profile,
+                                 max_acceleration=args.max_acceleration, max_jerk=args.max_jerk,
                                  task=SharedWorkspaceConfig(episode_s=args.episode_seconds, drive=args.drive,
                                                             human_height=args.height),
                                  **({"methods": methods} if methods else {}))
@@ -642,6 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
     wb.add_argument("--quiet", action="store_true", help="no progress bar")
     wb.set_defaults(run=cmd_wbc)
 
+    from redsdf.control.apf import COMBINATIONS, PROFILES
     from redsdf.control.separation import SeparationConfig
     from redsdf.envs.hri import SharedWorkspaceConfig
     from redsdf.experiments.hri import METHODS as HRI_METHODS
@@ -680,9 +682,16 @@ def build_parser() -> argparse.ArgumentParser:
     hr.add_argument("--drive", choices=DRIVES, default=SharedWorkspaceConfig.drive, help="how pybullet's motors "
                     "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "
                     "it) or position targets alone (0.34 times it)")
-    hr.add_argument("--combine", choices=("mean", "active"), default=HriExperimentConfig.combine,
-                    help="a point's pushes over the person, the table and the body: their mean (eq. 7) or the mean "
-                    "over those within kappa")
+    hr.add_argument("--combine", choices=COMBINATIONS, default=HriExperimentConfig.combine,
+                    help="a point's pushes over the person, the table and the body: their mean (eq. 7), the mean "
+                    "over those within kappa, or faded: that mean with weights fading out towards kappa (no jump)")
+    hr.add_argument("--profile", choices=PROFILES, default=HriExperimentConfig.profile, help="every push's speed "
+                    "over distance: eq. 6's linear one, or smooth: v_bar (1 - d / kappa)^2, its slope continuous at "
+                    "kappa")
+    hr.add_argument("--max-acceleration", type=float, metavar="RAD_S2", help="bound each joint's command change "
+                    "per step to this acceleration (default: unbounded, as the paper)")
+    hr.add_argument("--max-jerk", type=float, metavar="RAD_S3", help="bound each joint's change of the change to "
+                    "this jerk")
     hr.add_argument("--workers", type=int, help="local processes (default: all cores)")
     hr.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
     hr.add_argument("--no-pictures", action="store_true", help="only episodes and the table")

@@ -26,10 +26,14 @@ class RepulsionConfig:
 
     kappa: float = 0.12  # metres: the distance beyond which an obstacle is ignored (the authors' WBC ReDSDF value)
     v_bar: float = 0.8  # m/s: the repulsive speed at d = 0 (the authors' WBC ReDSDF value)
+    profile: str = "linear"  # the push's speed over distance: "linear", eq. 6's v_bar (1 - d / kappa), whose slope
+    # jumps at kappa; or "smooth", v_bar (1 - d / kappa)^2, the same at d = 0 and continuous in its slope at kappa
 
     def __post_init__(self) -> None:
         if self.kappa <= 0 or self.v_bar < 0:
             raise ValueError(f"need kappa > 0 and v_bar >= 0, got kappa={self.kappa}, v_bar={self.v_bar}")
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got '{self.profile}'")
 
 
 @dataclass
@@ -44,9 +48,15 @@ class PIDConfig:
     max_speed: float = 2.0  # m/s: the command's norm is capped here, and the integral frozen while it is
 
 
+PROFILES = ("linear", "smooth")
+
+
 def energy(distance: torch.Tensor, config: RepulsionConfig) -> torch.Tensor:
-    """Eq. 5: E = v_bar / (2 kappa) (d - kappa)^2 for d <= kappa, 0 beyond; (P,) for distances (P,) metres."""
-    gap = (distance - config.kappa).clamp(max=0)
+    """Eq. 5: E = v_bar / (2 kappa) (d - kappa)^2 for d <= kappa, 0 beyond; (P,) for distances (P,) metres. The
+    smooth profile's: E = v_bar kappa / 3 (1 - d / kappa)^3."""
+    gap = (config.kappa - distance).clamp(min=0)
+    if config.profile == "smooth":
+        return config.v_bar / (3 * config.kappa ** 2) * gap ** 3
     return config.v_bar / (2 * config.kappa) * gap * gap
 
 
@@ -57,10 +67,12 @@ def repulsive_velocity(distance: torch.Tensor, gradient: torch.Tensor, config: R
     meshes touch, and a repulsion that vanished there would let the point move further in, so below zero the
     speed is held at its value at d = 0, v_bar, along the gradient.
     """
-    speed = config.v_bar / config.kappa * (config.kappa - distance.clamp(min=0)).clamp(min=0)
+    share = (1 - distance.clamp(min=0) / config.kappa).clamp(min=0)
+    speed = config.v_bar * (share * share if config.profile == "smooth" else share)
     return speed.unsqueeze(1) * gradient
 
 
+COMBINATIONS = ("mean", "active", "faded")  # how a point's pushes from several obstacles add up (Controller)
 LIMIT_MARGIN = 1e-3  # rad or m: a joint this close to a limit counts as at it (position control stops a few
 # micro-radians short, which would otherwise scale every joint's speed to almost nothing)
 
@@ -150,6 +162,10 @@ class ControlStep:
     speed_scale: float = 1.0  # the factor speed and separation monitoring put on the attraction (1: none)
     approach: dict[str, float] = field(default_factory=dict)  # m/s: a moving obstacle's fastest approach to a
     # point of interest (obstacles with a separation only)
+    parts: dict[str, np.ndarray] = field(default_factory=dict)  # (dof,) each: the command before rescaling, term
+    # by term ("attraction" and each obstacle's push, weighted by joint speed): qdot = scale * sum + residual
+    residual: np.ndarray | None = None  # (dof,) the rest: a joint held at its limit, the rate bound
+    nearest_point: dict[str, int] = field(default_factory=dict)  # per obstacle, the point (of its group) nearest it
 
 
 class Controller:
@@ -165,7 +181,11 @@ class Controller:
             False gives the paper's plain Jacobian transpose.
         combine: how a point's pushes from several obstacles add up: "mean" over every obstacle of its group (eq.
             7), or "active", the mean over the obstacles within their kappa of it, so that an obstacle far away
-            does not dilute a near one's push (a keep-out distance then holds whatever else the point avoids).
+            does not dilute a near one's push (a keep-out distance then holds whatever else the point avoids);
+            or "faded", the active mean with each obstacle counted by a weight that fades from 1 at half its kappa
+            to 0 at kappa, so that the divisor does not jump as an obstacle crosses kappa.
+        max_acceleration, max_jerk: (dof,) or one value, rad/s^2 and rad/s^3 (m/s^2, m/s^3 for prismatic
+            joints), or None: each joint's command changes from one step to the next by no more than they allow.
     """
 
     LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit. Position control carried
@@ -175,10 +195,16 @@ class Controller:
     def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
                  upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
                  pid: PIDConfig | None = None, dt: float = 1 / 60, weigh_by_speed: bool = True,
-                 combine: str = "mean"):
-        if combine not in ("mean", "active"):
-            raise ValueError(f"combine must be 'mean' (eq. 7) or 'active', got '{combine}'")
+                 combine: str = "mean", max_acceleration=None, max_jerk=None):
+        if combine not in COMBINATIONS:
+            raise ValueError(f"combine must be one of {', '.join(COMBINATIONS)}, got '{combine}'")
         self.combine = combine
+        self.max_acceleration = None if max_acceleration is None else np.broadcast_to(
+            np.asarray(max_acceleration, dtype=np.float64), (len(lower),))
+        self.max_jerk = None if max_jerk is None else np.broadcast_to(np.asarray(max_jerk, dtype=np.float64),
+                                                                     (len(lower),))
+        self._history: tuple[np.ndarray, np.ndarray] = (np.zeros(len(lower)), np.zeros(len(lower)))  # the last two
+        # commands, for the rate bound
         self.kinematics, self.hands, self.obstacles = kinematics, dict(hands), list(obstacles)
         self.joint_names = tuple(kinematics.joint_names)
         self.lower, self.upper, self.max_speed = (np.asarray(a, dtype=np.float64) for a in (lower, upper, max_speed))
@@ -214,9 +240,13 @@ class Controller:
         fed = [k for k, j in enumerate(obstacle.joints) if j not in obstacle.held]
         return template, np.array(fed, dtype=int), np.array([self.joint_names.index(obstacle.joints[k]) for k in fed])
 
-    def reset(self) -> None:
+    def reset(self, pids_only: bool = False) -> None:
+        """Start afresh: the PIDs and, unless ``pids_only`` (a new target in the same episode), the memory of the
+        last commands that the rate bound keeps (a robot at rest)."""
         for pid in self.pids.values():
             pid.reset()
+        if not pids_only:
+            self._history = (np.zeros(len(self.joint_names)), np.zeros(len(self.joint_names)))
 
     def step(self, q: np.ndarray, targets: dict[str, np.ndarray],
              observed: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> ControlStep:
@@ -242,6 +272,7 @@ class Controller:
                                step_ms=(time.perf_counter() - start) * 1e3)
         step.step_ms = (time.perf_counter() - start) * 1e3
         self._last_fault = ""
+        self._history = (self._history[1], step.qdot.copy())
         return step
 
     def _checked(self, q: np.ndarray) -> np.ndarray:
@@ -261,10 +292,9 @@ class Controller:
             position, jacobian = points[group]
             velocity = self.pids[hand](np.asarray(targets[hand], dtype=np.float64) - position[0].numpy(), self.dt)
             attraction += jacobian[0].numpy().T @ velocity
-        qdot = np.zeros(len(q))
         query_start = time.perf_counter()
-        pushes: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
-        obstacle_ms, nearest, closing, speed_scale = {}, {}, {}, 1.0
+        pushes: dict[str, list[tuple[str, torch.Tensor, torch.Tensor]]] = {}
+        obstacle_ms, nearest, nearest_point, closing, speed_scale = {}, {}, {}, {}, 1.0
         q32 = torch.from_numpy(q.astype(np.float32))
         for obstacle, q_map, clearance, cutoff in zip(self.obstacles, self._field_q, self._clearance, self._cutoffs):
             start_query = time.perf_counter()
@@ -285,6 +315,7 @@ class Controller:
                 raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
             obstacle_ms[obstacle.name] = (time.perf_counter() - start_query) * 1e3
             nearest[obstacle.name] = float(distance.min()) if len(distance) else float("inf")
+            nearest_point[obstacle.name] = int(distance.argmin()) if len(distance) else -1
             if person_speed is not None and len(distance):  # the person where it will be once the robot stopped
                 separation = obstacle.separation
                 distance = distance - separation.person_distance(person_speed)
@@ -292,25 +323,48 @@ class Controller:
                 margin = float((distance - separation.robot_distance(robot_speed)).min())
                 speed_scale = min(speed_scale, separation.speed_scale(margin))
                 closing[obstacle.name] = float(person_speed.max())
-            pushes.setdefault(obstacle.points, []).append((repulsive_velocity(distance, gradient, repulsion),
-                                                          distance < repulsion.kappa))
+            pushes.setdefault(obstacle.points, []).append((obstacle.name, repulsive_velocity(distance, gradient,
+                                                                                             repulsion),
+                                                          self._counted(distance, repulsion.kappa)))
         distance_ms = (time.perf_counter() - query_start) * 1e3
-        for group, parts in pushes.items():
-            velocities = torch.stack([v for v, _ in parts])  # (O, P, 3)
-            if self.combine == "mean":  # eq. 7: the mean over the group's obstacles
-                velocity = velocities.mean(dim=0)
-            else:
-                active = torch.stack([a for _, a in parts]).float()  # (O, P)
-                velocity = velocities.sum(dim=0) / active.sum(dim=0).clamp(min=1).unsqueeze(1)
+        parts = {"attraction": self.weights * speed_scale * attraction}
+        for group, pushed in pushes.items():
             jacobian = points[group][1]  # (P, 3, dof)
-            qdot += torch.einsum("pkd,pk->d", jacobian, velocity.double()).numpy()  # eq. 8: sum of J_i^T x_i
-        qdot = self.weights * (qdot + speed_scale * attraction)
+            divisor = (torch.full((jacobian.shape[0],), float(len(pushed))) if self.combine == "mean"  # eq. 7
+                       else torch.stack([c for _, _, c in pushed]).sum(dim=0).clamp(min=1))  # (P,)
+            for name, velocity, _ in pushed:  # eq. 8: the sum of J_i^T x_i, obstacle by obstacle
+                share = torch.einsum("pkd,pk->d", jacobian, (velocity / divisor.unsqueeze(1)).double()).numpy()
+                parts[name] = parts.get(name, 0.0) + self.weights * share
+        qdot = sum(parts.values())
         if not np.isfinite(qdot).all():
             raise ValueError("the joint velocity is not finite")
         qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)
+        if self.max_acceleration is not None or self.max_jerk is not None:
+            qdot, _ = rescale_to_limits(self._rate_bounded(qdot), q, self.lower, self.upper, self.max_speed, self.dt)
         return ControlStep(qdot, distance_ms=distance_ms, min_distance=min(nearest.values(), default=float("inf")),
                            scale=scale, obstacle_ms=obstacle_ms, nearest=nearest, speed_scale=speed_scale,
-                           approach=closing)
+                           approach=closing, parts=parts, residual=qdot - scale * sum(parts.values()),
+                           nearest_point=nearest_point)
+
+    def _counted(self, distance: torch.Tensor, kappa: float) -> torch.Tensor:
+        """(P,) how much each point's obstacle counts in the divisor of ``combine``."""
+        if self.combine == "faded":
+            return (2 * (1 - distance / kappa)).clamp(0, 1)
+        return (distance < kappa).float()
+
+    def _rate_bounded(self, qdot: np.ndarray) -> np.ndarray:
+        """qdot (dof,) with each joint's change from the last command clipped to what ``max_acceleration`` allows
+        in one period and its change of change to what ``max_jerk`` allows: always feasible, since the last change
+        kept within the acceleration bound (joint by joint, as a joint trajectory controller bounds them; the
+        direction may turn a little)."""
+        before, last = self._history
+        low, high = np.full(len(qdot), -np.inf), np.full(len(qdot), np.inf)
+        if self.max_acceleration is not None:
+            low, high = -self.max_acceleration * self.dt, self.max_acceleration * self.dt
+        if self.max_jerk is not None:
+            previous, room = last - before, self.max_jerk * self.dt ** 2
+            low, high = np.maximum(low, previous - room), np.minimum(high, previous + room)
+        return last + np.clip(qdot - last, low, np.maximum(low, high))
 
     @staticmethod
     def _approach_speed(jacobian: torch.Tensor, gradient: torch.Tensor, qdot: np.ndarray) -> torch.Tensor:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -23,6 +23,7 @@ import numpy as np
 
 from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
 from redsdf.control.separation import MotionEstimator, SeparationConfig
+from redsdf.control.smoothness import Smoothness
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
 from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field, split_options
@@ -76,11 +77,21 @@ class HriExperimentConfig:
     separation: SeparationConfig = field(default_factory=SeparationConfig)  # of the "+speed" methods
     threads: int = 1  # torch threads per worker; timings are reported for this many
     combine: str = "active"  # a point's pushes over its obstacles: the mean over those within their kappa (the
-    # table and the body then do not dilute the person's push, nor it theirs) or "mean" over all (eq. 7; issue 12)
+    # table and the body then do not dilute the person's push, nor it theirs), "mean" over all (eq. 7), or "faded":
+    # the active mean with weights that fade out towards kappa, so that it does not jump (Controller)
+    profile: str = "linear"  # every push's speed over distance: eq. 6's, or "smooth", continuous in its slope at
+    # kappa (RepulsionConfig.profile)
+    max_acceleration: float | None = None  # rad/s^2 (m/s^2 for the torso) per joint: the command's change per
+    # step bounded (Controller); None: unbounded, as the paper
+    max_jerk: float | None = None  # rad/s^3 per joint, the same for the change of the change
 
     def __post_init__(self) -> None:
-        if self.combine not in ("mean", "active"):
-            raise ValueError(f"combine must be 'mean' or 'active', got '{self.combine}'")
+        from redsdf.control.apf import COMBINATIONS, PROFILES
+
+        if self.combine not in COMBINATIONS:
+            raise ValueError(f"combine must be one of {', '.join(COMBINATIONS)}, got '{self.combine}'")
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got '{self.profile}'")
         from redsdf.motion.pick_place import MOTIONS
 
         if self.motion not in MOTIONS:
@@ -101,9 +112,11 @@ class SharedWorkspaceControllers:
 
     def __init__(self, env: SharedWorkspaceEnv, poi: PoIConfig, self_model: str, human_model: str,
                  pid: PIDConfig | None = None, combine: str = "active", human_fallback: str = PERSON_LINKS,
-                 separation: SeparationConfig | None = None):
+                 separation: SeparationConfig | None = None, profile: str = "linear",
+                 rate_bounds: tuple[float | None, float | None] = (None, None)):
         self.env, self.self_model, self.human_model, self.pid, self.combine = env, self_model, human_model, pid, combine
         self.human_fallback, self.separation = human_fallback, separation or SeparationConfig()
+        self.profile, self.rate_bounds = profile, rate_bounds
         body = env.body
         chain = body.chain.restricted(list(body.link_names), JOINTS)
         self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
@@ -126,9 +139,12 @@ class SharedWorkspaceControllers:
             raise ValueError(f"model '{self.self_model}' is not a TIAGo++ self-collision model (body + left arm): "
                              f"its joints are {', '.join(model.joint_names)}")
         held = dict(zip(LEFT_ARM, c.tucked_left))
-        return [Obstacle("body + left arm", model, "arm", wanted, held=held, repulsion=SELF_REPULSION),
+        return [Obstacle("body + left arm", model, "arm", wanted, held=held, repulsion=self._shaped(SELF_REPULSION)),
                 Obstacle("table", BoxField(c.table_centre, c.table_half_extents, "table"), "arm",
-                         repulsion=TABLE_REPULSION)]
+                         repulsion=self._shaped(TABLE_REPULSION))]
+
+    def _shaped(self, repulsion: RepulsionConfig | None) -> RepulsionConfig | None:
+        return None if repulsion is None else replace(repulsion, profile=self.profile)
 
     def human_field(self, distance: str):
         """The person's field of a distance model (loaded once); a single network comes with its per-link fallback
@@ -154,6 +170,7 @@ class SharedWorkspaceControllers:
 
     def controller(self, method: str) -> Controller:
         distance, repulsion = parse_method(method)
+        repulsion = self._shaped(repulsion)
         options = split_options(method)[1]
         obstacles = list(self._fixed)
         if distance != "none":
@@ -163,8 +180,9 @@ class SharedWorkspaceControllers:
         elif options:
             raise ValueError(f"'{method}': no avoidance of the person takes no options")
         return Controller(self.kinematics, {HAND: "hand"}, obstacles, self.lower, self.upper, self.max_speed,
-                          repulsion=repulsion or PRESETS["redsdf"]["task"], pid=self.pid, dt=self.env.config.dt,
-                          combine=self.combine)
+                          repulsion=repulsion or self._shaped(PRESETS["redsdf"]["task"]), pid=self.pid,
+                          dt=self.env.config.dt, combine=self.combine, max_acceleration=self.rate_bounds[0],
+                          max_jerk=self.rate_bounds[1])
 
 
 @lru_cache(maxsize=2)
@@ -178,7 +196,9 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
                                            values["human_model"], combine=values["combine"],
                                            human_fallback=values["human_fallback"],
-                                           separation=SeparationConfig(**values["separation"]))
+                                           separation=SeparationConfig(**values["separation"]),
+                                           profile=values["profile"],
+                                           rate_bounds=(values["max_acceleration"], values["max_jerk"]))
 
 
 @lru_cache(maxsize=16)
@@ -192,7 +212,7 @@ def _setup(config: HriExperimentConfig, clips: dict) -> str:
     not the methods or the number of episodes, so a run can grow."""
     values = config.to_dict()
     kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "human_fallback", "threads", "seed",
-                                   "combine", "separation")}
+                                   "combine", "separation", "profile", "max_acceleration", "max_jerk")}
     models = {"self": config.self_model, "human": config.human_model, "fallback": config.human_fallback or ""}
     return json.dumps({**kept, "clips": clips, "identity": identity(models)}, sort_keys=True)
 
@@ -225,8 +245,9 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     controller.reset()
     motion = MotionEstimator()  # the person's joint and root velocities, from the replayed frames
     active, held, steps, collision, faults, fallback_steps, slowed = 0, 0, 0, None, [], 0, 0
-    previous, jerk = None, 0.0
-    distance_ms, step_ms, nearest, errors = [], [], [], []
+    smoothness = Smoothness(c.control_hz)
+    distance_ms, step_ms, nearest, errors, events = [], [], [], [], []
+    watch = _Events(controller, controllers.points["arm"].links)
     for step in range(c.steps):
         answered_before = controllers.fallbacks()
         observed = (*human, motion.update(*human, env.person.stamp_s))
@@ -241,13 +262,12 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
             observer(steps, env, q)
         distance_ms.append(command.distance_ms)
         step_ms.append(command.step_ms)
-        if previous is not None:  # the authors' smoothness: squared joint accelerations of the command
-            jerk += float(np.sum(((command.qdot - previous) * c.control_hz) ** 2))
-        previous = command.qdot
+        smoothness.add(command.qdot, command.parts, command.scale, command.residual)  # the authors' measure
         error = float(np.linalg.norm(result.hand - targets[active]))
         if trace:
             errors.append(error)
             nearest.append(command.min_distance)
+            events.extend((step * c.dt, what) for what in watch(command))
         hit = result.collision
         if hit is not None:
             collision = contact_record(*hit, steps * c.dt)
@@ -255,19 +275,49 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         held = held + 1 if error < c.success_radius else 0
         if held >= c.success_steps:
             active, held = active + 1, 0
-            controller.reset()  # a new target: the PID starts afresh
+            controller.reset(pids_only=True)  # a new target: the PID starts afresh
+            events.append((steps * c.dt, "target switch"))
             if active == len(targets):
                 break
     record = {
         "method": method, "seed": seed, "clip": clip_name, "steps": steps, "collision": collision is not None,
         "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
-        "smoothness": jerk / max(1, c.steps - 1), "distance_ms": float(np.median(distance_ms)),
+        "smoothness": smoothness.per_step(c.steps - 1)[0],
+        "smoothness_terms": smoothness.per_step(c.steps - 1)[1],
+        "distance_ms": float(np.median(distance_ms)),
         "step_ms": float(np.median(step_ms)), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }
     if trace:
-        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "dt": c.dt}
+        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "dt": c.dt,
+                           "squared_acceleration": [round(v, 3) for _, v in smoothness.jumps],
+                           "events": [[round(t, 4), what] for t, what in events]}
     return record
+
+
+class _Events:
+    """What may make a command jump, step by step: an obstacle crossing its kappa (in or out) and the point of
+    interest nearest an obstacle moving to another link."""
+
+    def __init__(self, controller: Controller, point_links: tuple[str, ...]):
+        self.kappa = {o.name: (o.repulsion or controller.repulsion).kappa for o in controller.obstacles}
+        self.point_links = point_links
+        self._inside: dict[str, bool] = {}
+        self._link: dict[str, str] = {}
+
+    def __call__(self, command) -> list[str]:
+        found = []
+        for name, distance in command.nearest.items():
+            inside = distance < self.kappa[name]
+            if name in self._inside and inside != self._inside[name]:
+                found.append(f"{name} {'within' if inside else 'beyond'} kappa")
+            self._inside[name] = inside
+            index = command.nearest_point.get(name, -1)
+            link = self.point_links[index] if 0 <= index < len(self.point_links) else ""
+            if inside and self._link.get(name, link) != link:
+                found.append(f"{name}: nearest link {link}")
+            self._link[name] = link
+        return found
 
 
 def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress: bool) -> dict:
@@ -313,8 +363,19 @@ def summarise(records: list[dict]) -> dict[str, dict]:
             "fallbacks": int(sum(r.get("fallbacks", 0) for r in mine)),  # episodes run before it was counted: 0
             "clip_clamped": int(sum(r.get("clip_clamped", 0) for r in mine)),
             "slowed_steps": int(sum(r.get("slowed_steps", 0) for r in mine)),
+            "smoothness_terms": smoothness_terms(mine),
         }
     return summary
+
+
+def smoothness_terms(records: list[dict]) -> dict[str, float]:
+    """The smoothness split (``control.smoothness``) averaged over the collision-free episodes that kept it, the
+    terms' names shortened: they add up to the mean smoothness of those episodes."""
+    kept = [r["smoothness_terms"] for r in records if not r["collision"] and "smoothness_terms" in r]
+    names = {"body + left arm": "body", "rescaling to the limits": "rescaling",
+             "joints at a limit and the rate bound": "rest"}
+    terms = dict.fromkeys(k for t in kept for k in t)
+    return {names.get(k, k): float(np.mean([t.get(k, 0.0) for t in kept])) for k in terms}
 
 
 def format_table(summary: dict[str, dict], threads: int = 1) -> str:
@@ -333,7 +394,9 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
                                     *control_rows(threads), ("Fail-safe stops (steps)", lambda s: str(s["faults"])),
                                     ("Per-link fallbacks (steps)", lambda s: str(s.get("fallbacks", 0))),
                                     ("Attraction slowed by the separation (steps)",
-                                     lambda s: str(s.get("slowed_steps", 0)))])
+                                     lambda s: str(s.get("slowed_steps", 0))),
+                                    ("Smoothness by term", lambda s: ", ".join(
+                                        f"{k} {v:.0f}" for k, v in s.get("smoothness_terms", {}).items()))])
 
 
 def traced_episode(config: HriExperimentConfig, out: Path, method: str, seed: int, frames: int = 0,
@@ -388,6 +451,7 @@ def run_and_report(config: HriExperimentConfig, out: str | os.PathLike, workers:
         traced = {r["method"]: r for r in records if r["seed"] == config.seed and "trace" in r}
         if traced:
             report.plot_nearest_distance(traced, out / "nearest_distance.png")
+            report.plot_command_jumps(traced, out / "command_jumps.png")
         scene_picture(config, out, out / "scene_level_set.png")
         shown = next((m for m in config.methods if m.startswith("redsdf")), config.methods[0])
         _, frames = traced_episode(config, out, shown, config.seed, frames=6)

@@ -99,6 +99,35 @@ def plot_nearest_distance(traces: dict[str, dict], path: Path, kappa: dict[str, 
     _save(plt, figure, path)
 
 
+def plot_command_jumps(traces: dict[str, dict], path: Path) -> None:
+    """Where the command jumps in one episode: each traced method's squared joint acceleration per step (the
+    authors' smoothness before its mean), with what happened at the same step marked (a target switch, an
+    obstacle crossing kappa, the point nearest an obstacle moving to another link)."""
+    plt, figure, axes = _figure(len(traces), 1, (9, 2.4 * len(traces)))
+    colours = {"target switch": "tab:green", "kappa": "tab:orange", "nearest link": "tab:purple"}
+    for axis, (method, record) in zip(axes[:, 0], traces.items()):
+        trace = record["trace"]
+        jumps = np.asarray(trace.get("squared_acceleration", []), dtype=float)
+        t = (np.arange(len(jumps)) + 1) * trace["dt"]
+        axis.semilogy(t, np.maximum(jumps, 1e-6), color="black", linewidth=0.7)
+        shown = set()
+        for time_s, what in trace.get("events", []):
+            kind = next((k for k in colours if k in what), None)
+            if kind is None:
+                continue
+            axis.axvline(time_s, color=colours[kind], alpha=0.35, linewidth=0.8,
+                         label=kind if kind not in shown else None)
+            shown.add(kind)
+        axis.set_ylabel("|d qdot / dt|^2")
+        axis.set_title(f"{method}, seed {record['seed']}: smoothness {record['smoothness']:.0f}", fontsize=9)
+        axis.grid(alpha=0.3)
+        if shown:
+            axis.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    figure.tight_layout()
+    _save(plt, figure, path)
+
+
 def episode_strip(frames: list[tuple[float, np.ndarray, np.ndarray]], path: Path, title: str,
                   colour: str = "tab:blue", size: float = 3) -> None:
     """Pictures of an episode side by side: (time s, RGB image, points (P, 2) in pixels) per frame."""

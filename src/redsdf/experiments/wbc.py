@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from redsdf.control.smoothness import Smoothness
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method, resolved_methods
 from redsdf.experiments.runner import (control_metrics, control_rows, identity, markdown_table, mean_ci, plus_minus,
@@ -80,7 +81,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     controller.reset()
     hands = env.hands()
     held, still, reach_step, collision, faults = 0, 0, None, None, []
-    previous, jerk, steps = None, 0.0, 0
+    smoothness, steps = Smoothness(c.control_hz), 0
     distance_ms, step_ms, nearest, errors, speeds = [], [], [], [], []
     for step in range(c.steps):
         command = controller.step(q, targets)
@@ -93,9 +94,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         error = {side: float(np.linalg.norm(hands[side] - targets[side])) for side in HANDS}
         distance_ms.append(command.distance_ms)
         step_ms.append(command.step_ms)
-        if previous is not None:  # the authors' smoothness: squared joint accelerations of the command
-            jerk += float(np.sum(((command.qdot - previous) * c.control_hz) ** 2))
-        previous = command.qdot
+        smoothness.add(command.qdot, command.parts, command.scale, command.residual)  # the authors' measure
         if trace:
             errors.append([error[s] for s in HANDS])
             nearest.append(command.min_distance)
@@ -118,7 +117,8 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         "final_error_m": float(np.mean(list(final.values()))), "final_error_per_hand_m": final,
         "reach_time_s": (reach_step * c.dt) if reach_step is not None else c.episode_s,
         # mean over the full episode's steps: a settled tail adds nothing, as it would if it were run
-        "smoothness": jerk / max(1, c.steps - 1),
+        "smoothness": smoothness.per_step(c.steps - 1)[0],
+        "smoothness_terms": smoothness.per_step(c.steps - 1)[1],
         "distance_ms": float(np.median(distance_ms)), "step_ms": float(np.median(step_ms)),
         "faults": len(faults), "first_fault": faults[0] if faults else "",
         "targets": {side: targets[side].tolist() for side in HANDS},

@@ -1,0 +1,113 @@
+"""Smooth commands: pushes combined without jumps as an obstacle crosses kappa, the smooth profile's slope at kappa,
+the rate bound on every step of an episode, and the smoothness split that adds up to the total."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import assert_close
+from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig, repulsive_velocity
+from redsdf.control.smoothness import RESCALING, RESIDUAL, Smoothness
+from redsdf.model.field import Field
+
+
+class Ball(Field):
+    body_name = "ball"
+
+    def __init__(self, centre, radius: float = 0.1):
+        self.centre, self.radius = torch.tensor(centre, dtype=torch.float32), radius
+
+    def _query(self, x, q):
+        gap = x - self.centre
+        norm = gap.norm(dim=1)
+        return norm - self.radius, gap / norm.unsqueeze(1)
+
+
+class _PointRobot:
+    joint_names = ("x", "y", "z")
+
+    def __call__(self, q):
+        point = (torch.tensor(np.asarray(q, dtype=np.float64)[None]), torch.eye(3, dtype=torch.float64)[None])
+        return {"point": point, "hand": point}
+
+
+def _two_balls(combine: str, profile: str = "linear", hand: bool = False, **kwargs) -> Controller:
+    """A point pushed by a ball below it (always within kappa) and one ahead of it, which it passes by; with
+    ``hand`` it is also pulled to a target (a PID capped at 0.5 m/s)."""
+    repulsion = RepulsionConfig(kappa=0.2, v_bar=1.0, profile=profile)
+    obstacles = [Obstacle("below", Ball((0.0, 0.3, -0.2)), "point", ()),
+                 Obstacle("ahead", Ball((0.0, 0.6, 0.0)), "point", ())]
+    return Controller(_PointRobot(), {"hand": "hand"} if hand else {}, obstacles, -np.ones(3) * 9, np.ones(3) * 9,
+                      np.ones(3) * 100, repulsion, pid=PIDConfig(max_speed=0.5), combine=combine, **kwargs)
+
+
+def _largest_jump(combine: str, profile: str, step: float) -> float:
+    """The largest change of the command between points ``step`` apart along y, as the ball ahead (its surface
+    0.5 m from the start) comes within kappa at y = 0.3 m."""
+    controller = _two_balls(combine, profile)
+    path = np.arange(0.2, 0.4, step)
+    commands = np.array([controller.step(np.array([0.0, y, 0.0]), {}).qdot for y in path])
+    return float(np.abs(np.diff(commands, axis=0)).max())
+
+
+def test_the_faded_combination_is_continuous_as_an_obstacle_crosses_kappa():
+    """The active mean's divisor jumps from 1 to 2 at kappa: the command jumps by the same amount however fine the
+    path; the faded mean's changes shrink with the step (continuous), the smooth profile's too."""
+    for combine, profile in (("faded", "linear"), ("faded", "smooth"), ("mean", "smooth")):
+        coarse, fine = _largest_jump(combine, profile, 1e-3), _largest_jump(combine, profile, 1e-4)
+        assert fine < coarse / 5 and fine < 2e-3, f"{combine}/{profile}: {coarse:.2e} then {fine:.2e}"
+    coarse, fine = _largest_jump("active", "linear", 1e-3), _largest_jump("active", "linear", 1e-4)
+    assert fine > 0.1 and fine > coarse / 2, f"the active mean jumps: {coarse:.3f} and {fine:.3f}"
+
+
+def test_the_smooth_profile_matches_eq_6_at_contact_and_leaves_kappa_flat():
+    linear, smooth = RepulsionConfig(0.2, 1.0), RepulsionConfig(0.2, 1.0, profile="smooth")
+    up = torch.tensor([[0.0, 0.0, 1.0]])
+
+    def speed(d, config):
+        return float(repulsive_velocity(torch.tensor([d]), up, config)[0, 2])
+
+    assert speed(0.0, smooth) == speed(0.0, linear) == 1.0
+    h = 1e-4
+    assert (speed(0.2 - h, linear) - speed(0.2, linear)) / h == pytest.approx(1.0 / 0.2, rel=1e-3)
+    assert (speed(0.2 - h, smooth) - speed(0.2, smooth)) / h < 1e-2  # no kink at kappa
+    assert speed(0.1, smooth) == pytest.approx(0.25) and speed(0.25, smooth) == 0.0
+    with pytest.raises(ValueError, match="profile"):
+        RepulsionConfig(profile="cubic")
+
+
+def _episode(controller: Controller, steps: int = 240) -> tuple[np.ndarray, Smoothness]:
+    """The point pulled to a target beyond the balls at 60 Hz, integrated: commands (steps, 3), and the split."""
+    q, dt = np.array([0.0, 0.15, 0.0]), 1 / 60
+    smoothness, commands = Smoothness(60.0), []
+    for k in range(steps):
+        target = np.array([0.3, 0.9, 0.1]) if k < steps // 2 else np.array([-0.3, 0.2, 0.0])  # a switch
+        command = controller.step(q, {"hand": target})
+        smoothness.add(command.qdot, command.parts, command.scale, command.residual)
+        commands.append(command.qdot)
+        q = q + command.qdot * dt
+    return np.array(commands), smoothness
+
+
+def test_the_rate_bound_holds_on_every_step_of_an_episode():
+    commands, _ = _episode(_two_balls("faded", "smooth", hand=True, max_acceleration=4.0, max_jerk=300.0))
+    change = np.diff(np.vstack([np.zeros(3), commands]), axis=0)
+    assert np.abs(change).max() <= 4.0 / 60 + 1e-9, "acceleration bound"
+    assert np.abs(np.diff(change, axis=0)).max() <= 300.0 / 60 ** 2 + 1e-9, "jerk bound"
+    unbounded, _ = _episode(_two_balls("faded", "smooth", hand=True))
+    assert np.abs(np.diff(unbounded, axis=0)).max() > 4.0 / 60 * 3, "the bound is what keeps the changes small"
+
+
+def test_the_smoothness_split_adds_up_to_the_total():
+    commands, smoothness = _episode(_two_balls("active", "linear", hand=True))
+    expected = float(np.sum((np.diff(commands, axis=0) * 60) ** 2))
+    assert smoothness.total == pytest.approx(expected, rel=1e-9)
+    assert sum(smoothness.terms.values()) == pytest.approx(smoothness.total, rel=1e-9)
+    assert {"attraction", "below", "ahead", RESCALING, RESIDUAL} <= set(smoothness.terms)
+    total, terms = smoothness.per_step()
+    assert total == pytest.approx(smoothness.total / (len(commands) - 1))
+    assert sum(terms.values()) == pytest.approx(total)
+    stop = Smoothness(60.0)  # a fail-safe stop: no terms; the drop to zero is the rescaling's
+    stop.add(np.ones(3), {"attraction": np.ones(3)})
+    stop.add(np.zeros(3))
+    assert_close(np.array([stop.total, stop.terms[RESCALING]]), [3 * 3600.0, 3 * 3600.0], 1e-9, "stop")
