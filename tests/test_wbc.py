@@ -12,7 +12,7 @@ from redsdf.experiments.runner import choose_presets
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, _setup, run_episode, run_experiment, summarise
 from conftest import markdown_rows
 
-TIMINGS = ("distance_ms", "step_ms")
+TIMINGS = ("distance_ms", "step_ms", "step_ms_mean", "step_ms_p95")
 SHORT_S = 0.25  # seconds: the resumed experiment's and the command's episodes, one set-up (one simulation) for both
 
 

@@ -30,7 +30,7 @@ from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, perso
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import resolved_methods
 from redsdf.experiments.runner import (contact_kinds, contact_record, control_metrics, control_rows, identity,
-                                      markdown_table, mean_ci, plus_minus, run_episodes)
+                                      markdown_table, mean_ci, plus_minus, run_episodes, step_times)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -284,8 +284,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
         "smoothness": smoothness.per_step(c.steps - 1)[0],
         "smoothness_terms": smoothness.per_step(c.steps - 1)[1],
-        "distance_ms": float(np.median(distance_ms)),
-        "step_ms": float(np.median(step_ms)), "faults": len(faults), "first_fault": faults[0] if faults else "",
+        **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }
     if trace:

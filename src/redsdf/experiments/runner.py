@@ -146,12 +146,24 @@ def mean_ci(values) -> tuple[float, float]:
     return float(values.mean()), float(half)
 
 
+def step_times(distance_ms: list[float], step_ms: list[float]) -> dict:
+    """An episode's times per control step, ms: the median of the distance queries and of the whole step (what the
+    tables have reported), and the whole step's mean and 95th percentile (the paper reports means)."""
+    return {"distance_ms": float(np.median(distance_ms)), "step_ms": float(np.median(step_ms)),
+            "step_ms_mean": float(np.mean(step_ms)), "step_ms_p95": float(np.percentile(step_ms, 95))}
+
+
 def control_metrics(records: list[dict]) -> dict:
     """What every experiment reports of its episodes (one method's records): smoothness over the collision-free
-    ones (mean, 95 % interval), median distance and control-step times, and fail-safe stops."""
+    ones (mean, 95 % interval), median distance and control-step times (the median of the episodes' medians),
+    the control step's mean (95 % interval over the episodes' means) and 95th percentile (the median of the
+    episodes'), and fail-safe stops."""
+    kept = [r for r in records if "step_ms_mean" in r]  # episodes run before these were kept have none
     return {"smoothness": mean_ci([r["smoothness"] for r in records if not r["collision"]]),
             "distance_ms": float(np.median([r["distance_ms"] for r in records])),
             "step_ms": float(np.median([r["step_ms"] for r in records])),
+            "step_ms_mean": mean_ci([r["step_ms_mean"] for r in kept]) if kept else None,
+            "step_ms_p95": float(np.median([r["step_ms_p95"] for r in kept])) if kept else None,
             "faults": int(sum(r["faults"] for r in records))}
 
 
@@ -164,7 +176,9 @@ def control_rows(threads: int) -> list[tuple[str, Callable]]:
     """The table rows of ``control_metrics``' smoothness and times."""
     return [("Smoothness", lambda s: plus_minus(s["smoothness"])),
             (f"Distance time (ms, {threads} thread)", lambda s: f"{s['distance_ms']:.2f}"),
-            (f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}")]
+            (f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}"),
+            ("Control step mean / p95 (ms)", lambda s: "-" if s.get("step_ms_mean") is None else
+             f"{plus_minus(s['step_ms_mean'])} / {s['step_ms_p95']:.2f}")]
 
 
 def markdown_table(summary: dict[str, dict], rows: list[tuple[str, Callable]]) -> str:

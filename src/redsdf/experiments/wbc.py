@@ -16,7 +16,7 @@ from redsdf.control.smoothness import Smoothness
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method, resolved_methods
 from redsdf.experiments.runner import (control_metrics, control_rows, identity, markdown_table, mean_ci, plus_minus,
-                                      run_episodes)
+                                      run_episodes, step_times)
 
 
 @dataclass
@@ -119,8 +119,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         # mean over the full episode's steps: a settled tail adds nothing, as it would if it were run
         "smoothness": smoothness.per_step(c.steps - 1)[0],
         "smoothness_terms": smoothness.per_step(c.steps - 1)[1],
-        "distance_ms": float(np.median(distance_ms)), "step_ms": float(np.median(step_ms)),
-        "faults": len(faults), "first_fault": faults[0] if faults else "",
+        **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "targets": {side: targets[side].tolist() for side in HANDS},
     }
     if trace:
