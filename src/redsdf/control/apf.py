@@ -298,21 +298,9 @@ class Controller:
         q32 = torch.from_numpy(q.astype(np.float32))
         for obstacle, q_map, clearance, cutoff in zip(self.obstacles, self._field_q, self._clearance, self._cutoffs):
             start_query = time.perf_counter()
-            x = points[obstacle.points][0].float()
             repulsion = obstacle.repulsion or self.repulsion
-            person_speed = None
-            if obstacle.moving:
-                distance, gradient, person_speed = self._moving_distance(obstacle, x, observed, cutoff)
-            else:
-                template, fed, index = q_map
-                field_q = torch.from_numpy(template.copy())
-                field_q[fed] = q32[index]
-                distance, gradient = obstacle.field.distance(x, field_q, cutoff=cutoff,
-                                                             conservative=obstacle.conservative)
-            if clearance is not None:
-                distance = distance - clearance
-            if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
-                raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
+            distance, gradient, person_speed = self._read(obstacle, points[obstacle.points][0].float(), q_map,
+                                                          clearance, cutoff, q32, observed)
             obstacle_ms[obstacle.name] = (time.perf_counter() - start_query) * 1e3
             nearest[obstacle.name] = float(distance.min()) if len(distance) else float("inf")
             nearest_point[obstacle.name] = int(distance.argmin()) if len(distance) else -1
@@ -345,6 +333,24 @@ class Controller:
                            scale=scale, obstacle_ms=obstacle_ms, nearest=nearest, speed_scale=speed_scale,
                            approach=closing, parts=parts, residual=qdot - scale * sum(parts.values()),
                            nearest_point=nearest_point)
+
+    def _read(self, obstacle: Obstacle, x: torch.Tensor, q_map, clearance, cutoff: float, q32: torch.Tensor,
+              observed: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """An obstacle's distance (P,) and gradient (P, 3) at its points x (P, 3), less their clearance, and for a
+        moving obstacle with a separation its approach speed (P,) m/s (else None)."""
+        person_speed = None
+        if obstacle.moving:
+            distance, gradient, person_speed = self._moving_distance(obstacle, x, observed, cutoff)
+        else:
+            template, fed, index = q_map
+            field_q = torch.from_numpy(template.copy())
+            field_q[fed] = q32[index]
+            distance, gradient = obstacle.field.distance(x, field_q, cutoff=cutoff, conservative=obstacle.conservative)
+        if clearance is not None:
+            distance = distance - clearance
+        if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
+            raise ValueError(f"obstacle '{obstacle.name}' returned NaN or infinite distances")
+        return distance, gradient, person_speed
 
     def _counted(self, distance: torch.Tensor, kappa: float) -> torch.Tensor:
         """(P,) how much each point's obstacle counts in the divisor of ``combine``."""
