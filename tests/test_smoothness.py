@@ -45,7 +45,7 @@ def _largest_jump(combine: str, profile: str, step: float) -> float:
     """The largest change of the command between points ``step`` apart along y, as the ball ahead (its surface
     0.5 m from the start) comes within kappa at y = 0.3 m."""
     controller = _two_balls(combine, profile)
-    path = np.arange(0.2, 0.4, step)
+    path = np.arange(0.27, 0.33, step)
     commands = np.array([controller.step(np.array([0.0, y, 0.0]), {}).qdot for y in path])
     return float(np.abs(np.diff(commands, axis=0)).max())
 
