@@ -1,10 +1,11 @@
-"""What a folder of clips holds: length, joint speeds and accelerations, self-collision, where the hands go.
+"""What a folder of clips holds: length, joint speeds and accelerations, self-collision, where the hands go and how fast.
 
     python benchmarks/clip_stats.py runs/heldout-clips [--every 10]
 
 Speeds and accelerations are finite differences at the clip's rate; self-collision is checked on every
 ``--every``-th frame of every clip (``ArticulatedBody.in_collision``); the hands' grasp points are reported in
-the world (the scene's frame: the table's far edge at x = 1.2 m, its top at 0.8 m).
+the world (the scene's frame: the table's far edge at x = 1.2 m, its top at 0.8 m) on every third frame, and their
+speeds between consecutive frames.
 """
 
 from __future__ import annotations
@@ -15,7 +16,15 @@ import numpy as np
 
 from redsdf.geometry.articulated import load_articulated
 from redsdf.motion import read_clips
-from redsdf.motion.pick_place import PickPlaceGenerator
+from redsdf.motion.pick_place import GRASP_POINT
+
+
+def hand_points(body, clip) -> np.ndarray:
+    """(frames, 2, 3) metres, world: the left and right hands' grasp points in every frame of ``clip``."""
+    links = clip.root.astype(np.float64)[:, None] @ body.link_poses(clip.q.astype(np.float64))
+    point = np.append(GRASP_POINT, 1.0)
+    return np.stack([(links[:, body.link_names.index(f"{side}_hand")] @ point)[:, :3] for side in ("left", "right")],
+                    axis=1)
 
 
 def main() -> None:
@@ -24,9 +33,8 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=10)
     args = parser.parse_args()
     body = load_articulated("human")
-    generator = PickPlaceGenerator(body=body)
     clips = read_clips(args.folder)
-    speeds, accelerations, checked, colliding, outside, hands = [], [], 0, 0, 0, []
+    speeds, accelerations, checked, colliding, outside, hands, hand_speeds = [], [], 0, 0, 0, [], []
     for _, clip in clips:
         q = clip.q.astype(np.float64)
         speed = np.diff(q, axis=0) * clip.fps
@@ -36,15 +44,19 @@ def main() -> None:
         for frame in q[:: args.every]:
             checked += 1
             colliding += bool(body.in_collision(frame))
-        root = clip.root[0].astype(np.float64)
-        hands.append(np.array([[generator._hand(f, side, root) for side in ("left", "right")] for f in q[::3]]))
+        points = hand_points(body, clip)
+        hands.append(points[::3])
+        hand_speeds.append(np.linalg.norm(np.diff(points, axis=0), axis=2).max(axis=1) * clip.fps)
     speeds, accelerations, hands = np.concatenate(speeds), np.concatenate(accelerations), np.concatenate(hands)
+    hand_speeds = np.concatenate(hand_speeds)
     frames = sum(c.frames for _, c in clips)
     print(f"{len(clips)} clips, {frames} frames, {frames / clips[0][1].fps:.0f} s")
     print(f"largest joint speed per frame: median {np.median(speeds):.2f}, p99 {np.percentile(speeds, 99):.2f}, "
           f"max {speeds.max():.2f} rad/s")
     print(f"largest joint acceleration per frame: p99 {np.percentile(accelerations, 99):.1f}, "
           f"max {accelerations.max():.1f} rad/s^2")
+    print(f"faster hand per frame: median {np.median(hand_speeds):.2f}, p99 {np.percentile(hand_speeds, 99):.2f}, "
+          f"max {hand_speeds.max():.2f} m/s")
     print(f"frames outside the joint limits: {outside}; self-colliding frames: {colliding} of {checked} checked")
     over = hands[..., 0] < 1.2
     inside = hands[..., 0] < 1.15  # more than 5 cm in from the far edge

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 
 @dataclass
@@ -33,8 +34,8 @@ class SeparationConfig:
 
     reaction_s: float = 0.05  # T_r: from the person's pose to the robot's response: a 30 Hz estimate's age (one
     # frame) plus the control period (1/60 s), rounded up
-    stopping_s: float = 0.10  # T_s: TIAGo++'s arm braking from its speed limit (about 2 rad/s) at the 25 rad/s^2
-    # a velocity-controlled arm joint commonly allows
+    stopping_s: float = 0.10  # T_s: a chosen value, not measured on a robot (TIAGo++'s arm would brake from its
+    # 2 rad/s speed limit at 20 rad/s^2)
     estimate_error_m: float = 0.0  # Z: the person's pose estimate's error; 0 for a replayed clip, the keypoint
     # fit's measured error when tracking (docs/perception.md)
     slow_within_m: float | None = 0.10  # the attraction scales linearly from 1 at this separation beyond S_p to 0
@@ -110,8 +111,6 @@ class MotionEstimator:
     def update(self, q: np.ndarray, pose: np.ndarray, stamp_s: float) -> BodyMotion:
         """The motion after an estimate: q (dof,), pose (4, 4) of the body's base frame in the robot's, captured
         at ``stamp_s`` seconds; a body seen once is still."""
-        from scipy.spatial.transform import Rotation
-
         q, pose = np.asarray(q, dtype=np.float64), np.asarray(pose, dtype=np.float64)
         if self._last is None:
             self._last, self.motion = (q, pose, stamp_s), BodyMotion.still(len(q))

@@ -149,8 +149,8 @@ class Contact:
 
     Where the overlap began: ``point`` (3,) world on the robot's link a and ``other_point`` (3,) on link b,
     ``normal`` (3,) from b towards a, ``robot_speed`` m/s, the commanded velocity of the robot's point along
-    -normal (positive: the robot moved towards b), and ``other_speed`` m/s, b's velocity along +normal (positive: b moved towards the
-    robot; 0 for a static body, set by the environment for a replayed person).
+    -normal (positive: the robot moved towards b), and ``other_speed`` m/s, b's velocity along +normal (positive: b
+    moved towards the robot; 0 for a static body, set by the environment for a replayed person).
     """
 
     link_a: str

@@ -60,8 +60,12 @@ class HandoverEnv:
         self.hand_frame = self.body.frame_offset(f"hand_{HAND}_grasping_frame")
         self.object = self.robot.add_cylinder(c.object_radius, c.object_length)
         self.object_pose = np.eye(4)
-        self.clip: Clip | None = None
         self.time_s = 0.0
+
+    @property
+    def clip(self) -> Clip | None:
+        """The clip the person plays, as this body plays it (``envs.person.played_by``); None before ``reset``."""
+        return self.person.clip
 
     @property
     def start_q(self) -> np.ndarray:
@@ -74,7 +78,6 @@ class HandoverEnv:
     def reset(self, clip: Clip) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """The start pose and the person at the clip's start: q (8,) and the person's (q, pose)."""
         self.person.reset(clip)
-        self.clip = self.person.clip
         self.robot.reset(self.start_q, self.held)
         human = self.pose_human(0.0)
         self.carry()
@@ -98,7 +101,8 @@ class HandoverEnv:
         """Apply joint velocities (8,) for one control period, the object still in the gripper if ``carried``,
         then move the person on to the clip's frame at the new time."""
         self.robot.step_velocity(np.asarray(qdot, dtype=np.float64))
-        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names)), "self": self.robot.contacts()}
+        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names)),
+                    "self": self.robot.contacts()}
         human = self.pose_human(self.time_s + self.config.dt)
         if carried:
             self.carry()

@@ -95,9 +95,13 @@ class SharedWorkspaceEnv:
         self.human = self.person.posed
         self.human.ignore(self.table)
         self.hand_frame = self.body.frame_offset(f"hand_{HAND}_grasping_frame")
-        self.clip: Clip | None = None
         self.targets = np.zeros((c.targets, 3))
         self.time_s = 0.0
+
+    @property
+    def clip(self) -> Clip | None:
+        """The clip the person plays, as this body plays it (``envs.person.played_by``); None before ``reset``."""
+        return self.person.clip
 
     @property
     def start_q(self) -> np.ndarray:
@@ -119,7 +123,6 @@ class SharedWorkspaceEnv:
         """Start pose, the targets of ``seed``, the person at the clip's start: returns q (8,), targets (T, 3)
         and the person's (q, pose)."""
         self.person.reset(clip)
-        self.clip = self.person.clip
         self.robot.reset(self.start_q, self.held)
         self.targets = self.sample_targets(seed)
         human = self.pose_human(self.config.human_start_s)

@@ -282,8 +282,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     record = {
         "method": method, "seed": seed, "clip": clip_name, "steps": steps, "collision": collision is not None,
         "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
-        "smoothness": smoothness.per_step(c.steps - 1)[0],
-        "smoothness_terms": smoothness.per_step(c.steps - 1)[1],
+        **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step(c.steps - 1))),
         **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }

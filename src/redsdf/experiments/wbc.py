@@ -117,8 +117,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         "final_error_m": float(np.mean(list(final.values()))), "final_error_per_hand_m": final,
         "reach_time_s": (reach_step * c.dt) if reach_step is not None else c.episode_s,
         # mean over the full episode's steps: a settled tail adds nothing, as it would if it were run
-        "smoothness": smoothness.per_step(c.steps - 1)[0],
-        "smoothness_terms": smoothness.per_step(c.steps - 1)[1],
+        **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step(c.steps - 1))),
         **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "targets": {side: targets[side].tolist() for side in HANDS},
     }

@@ -106,7 +106,7 @@ class Field(ABC):
         """
         x_t, q_t, as_torch = self._prepare(x, q)
         q_rate_t = torch.as_tensor(np.asarray(q_rate, dtype=np.float32).reshape(-1))
-        if q_t.shape[0] and (q_t.ndim != 2 or not torch.equal(q_t, q_t[:1].expand_as(q_t))):
+        if len(q_t) and not torch.equal(q_t, q_t[:1].expand_as(q_t)):
             raise InputError("distance_rate takes one configuration for all points")
         if q_rate_t.shape != (self.dof,) or not torch.isfinite(q_rate_t).all():
             raise InputError(f"q_rate must be {self.dof} finite joint velocities for body '{self.body_name}', got "

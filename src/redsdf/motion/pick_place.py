@@ -327,10 +327,10 @@ class PickPlaceGenerator:
 def fast_motion(duration_s: float = 32.0) -> PickPlaceConfig:
     """Faster and sudden whole-body motion at the same table: tempo up to 3 times the everyday pace, a third of the
     tasks sudden (three times faster again, bounded by the joints' limits), side steps along the table before a
-    quarter of the tasks, and arm swings out towards the robot with the hand at 4 to 8 m/s before a third; at
-    60 frames per second, so that a swing is seen by every 60 Hz control step. Joint limits of speed and
-    acceleration are those of fast human arm motion (throwing reaches 20 rad/s and thousands of rad/s^2 at the
-    elbow; here 20 rad/s and 600 rad/s^2)."""
+    quarter of the tasks, and arm swings out towards the robot before a third, the hand's peak speed drawn from 4 to
+    8 m/s for its straight-line travel (its joint-space path is longer: measured hands reach 11 m/s,
+    docs/moving-person.md); at 60 frames per second, so that every 60 Hz control step sees a new pose. Joint bounds
+    20 rad/s and 600 rad/s^2, far above everyday reaching."""
     return PickPlaceConfig(duration_s=duration_s, fps=60.0, tempo=(0.33, 1.0), sudden=0.3, step_along=0.25,
                            swing=0.3, max_speed=20.0, max_acceleration=600.0)
 
