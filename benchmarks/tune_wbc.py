@@ -1,11 +1,12 @@
 """Tune the whole-body presets (kappa, v_bar) per distance model on seeds disjoint from the evaluation's.
 
-    python benchmarks/tune_wbc.py --out runs/wbc-tune [--episodes 10] [--seed 100000]
+    python benchmarks/tune_wbc.py --out runs/wbc-tune [--episodes 6] [--seed 100000]
 
-Runs every (kappa, v_bar) of the grid below for the redsdf and spheres distance models on the same seeded targets,
-prints the table, and the settings `choose_presets` picks: "task" the most successful, "cautious" the most
-successful among those with the fewest collisions. The exact distance takes redsdf's presets (same kind of field).
-Resumable: rerun the same command to finish.
+Runs every (kappa, v_bar) of the grid below for the single-network (redsdf), per-link (perlink) and fitted-sphere
+(spheres) distance models on the same seeded targets, prints the table, and the settings `choose_presets` picks:
+"task" the most successful, "cautious" the most successful among those with the fewest collisions (contacts at any
+depth). The exact distance takes redsdf's presets, the authors' spheres the fitted spheres'. Resumable: rerun the
+same command to finish.
 """
 
 from __future__ import annotations
@@ -16,14 +17,14 @@ import json
 from redsdf.experiments.runner import choose_presets
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, format_table, run_experiment, summarise
 
-GRID = {"redsdf": [(k, v) for k in (0.05, 0.08, 0.12, 0.2) for v in (0.4, 0.8, 2.0)],
-        "spheres": [(k, v) for k in (0.05, 0.1, 0.2) for v in (1.0, 2.0, 4.0)]}
+LEARNED = [(k, v) for k in (0.05, 0.08, 0.12) for v in (0.8, 2.0)]
+GRID = {"redsdf": LEARNED, "perlink": LEARNED, "spheres": [(k, v) for k in (0.03, 0.05, 0.1) for v in (1.0, 2.0)]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True)
-    parser.add_argument("--episodes", type=int, default=12)
+    parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--workers", type=int)
     args = parser.parse_args()

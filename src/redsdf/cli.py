@@ -387,7 +387,9 @@ def cmd_wbc(args) -> None:
 
     methods = tuple(m for group in args.methods for m in group.split(",") if m)
     config = WholeBodyExperimentConfig(episodes=args.episodes, seed=args.seed, model=args.model,
-                                       task=WholeBodyTaskConfig(episode_s=args.episode_seconds, drive=args.drive),
+                                       links_model=args.links_model,
+                                       task=WholeBodyTaskConfig(episode_s=args.episode_seconds, drive=args.drive,
+                                                                contact_depth=args.contact_depth),
                                        **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                            pictures=not args.no_pictures)
@@ -410,7 +412,8 @@ def cmd_hri(args) -> None:
                                  motion=args.motion, separation=separation, profile=args.profile,
                                  max_acceleration=args.max_acceleration, max_jerk=args.max_jerk,
                                  task=SharedWorkspaceConfig(episode_s=args.episode_seconds, drive=args.drive,
-                                                            human_height=args.height),
+                                                            human_height=args.height,
+                                                            contact_depth=args.contact_depth),
                                  **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                            pictures=not args.no_pictures)
@@ -467,6 +470,12 @@ def cmd_track(args) -> None:
     for frame, reason in list(summary["not_solved"].items())[:5]:
         print(f"  frame {frame} not solved: {reason}")
     print(f"poses (track.npz), clip (clip.npz) and fit errors (fit.json) in {out}")
+
+
+def _add_contact_depth_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--contact-depth", type=float, default=0.0, metavar="M", help="overlaps deeper than this "
+                        "are contacts, metres (default 0: any overlap in any physics sub-step; 0.001, the earlier "
+                        "tables' 1 mm rule); the tables report both counts either way")
 
 
 def _add_height_option(parser: argparse.ArgumentParser) -> None:
@@ -622,17 +631,22 @@ def build_parser() -> argparse.ArgumentParser:
     from redsdf.envs.bullet import DRIVES
     from redsdf.envs.wbc import WholeBodyTaskConfig
     from redsdf.experiments.methods import METHODS
+    from redsdf.experiments.wbc import WholeBodyExperimentConfig
 
     wb = commands.add_parser("wbc", help="whole-body control of TIAGo++: every method on the same targets, the "
                              "paper's Table I (top)")
     wb.add_argument("--episodes", type=int, default=1000, help="episodes per method (paper: 1000)")
     wb.add_argument("--methods", nargs="+", default=[], help=f"of: {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR "
-                    "(default: the paper's five and the exact distance at both presets); a redsdf method ending in "
+                    "(default: the paper's five, the learned field of both kinds); a learned method ending in "
                     "+margin queries the model conservatively, its measured safety margin subtracted")
     wb.add_argument("--out", required=True, help="folder for episodes, table and pictures (an interrupted run "
                     "there resumes)")
     wb.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")
-    wb.add_argument("--model", default="tiago-self", help="the TIAGo++ self-collision model of the redsdf methods")
+    wb.add_argument("--model", default=WholeBodyExperimentConfig.model, help="the TIAGo++ self-collision model of "
+                    "the redsdf methods (one network d(x, q))")
+    wb.add_argument("--links-model", default=WholeBodyExperimentConfig.links_model, help="the per-link TIAGo++ "
+                    "self-collision model of the perlink methods")
+    _add_contact_depth_option(wb)
     wb.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
     wb.add_argument("--drive", choices=DRIVES, default=WholeBodyTaskConfig.drive, help="how pybullet's motors "
                     "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "
@@ -678,6 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
     hr.add_argument("--human-model", default=HriExperimentConfig.human_model, help="the person's field of the redsdf "
                     "methods (a single network d(x, q) is answered by the per-link human outside its range)")
     hr.add_argument("--episode-seconds", type=float, default=30.0, help="episode length (paper: 30 s)")
+    _add_contact_depth_option(hr)
     _add_height_option(hr)
     hr.add_argument("--drive", choices=DRIVES, default=SharedWorkspaceConfig.drive, help="how pybullet's motors "
                     "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "

@@ -20,9 +20,9 @@ from redsdf.geometry.bodies import resolve_package_uri
 from redsdf.geometry.urdf import resolve_urdf
 
 CACHE = Path.home() / ".cache" / "redsdf" / "bullet"  # URDFs and hull meshes written for pybullet
-# Contacts shallower than this are not collisions: the convex pieces are within a few millimetres of the meshes,
-# and with the open link pieces closed by their hulls, TIAGo++'s arm link 5 grazes its tool link by 0.1 to 0.3 mm
-# in many configurations, where the meshes do not touch (the mesh check counts penetrations over 2 mm).
+# The 1 mm rule of the earlier tables, now an option (ControlLoopConfig.contact_depth) and a second count: the
+# convex pieces are within a few millimetres of the meshes, and with the open link pieces closed by their hulls,
+# TIAGo++'s arm link 5 grazes its tool link by 0.1 to 0.3 mm in many configurations where the meshes do not touch.
 CONTACT_DEPTH = 0.001  # metres
 DRIVES = ("velocity", "position+velocity", "position")  # how ``BulletRobot.drive`` makes the joints follow
 
@@ -122,6 +122,8 @@ class ControlLoopConfig:
     substeps: int = 4  # physics steps per control step (authors: 240 Hz)
     collision: str = "visual"  # what collides in the simulation: the link meshes every distance model is built
     # from ("visual", convex pieces by V-HACD) or the URDF's collision meshes ("urdf"; PAL's, coarser)
+    contact_depth: float = 0.0  # metres: overlaps deeper than this are contacts; 0, strict: any overlap in any
+    # physics sub-step (issue 23); CONTACT_DEPTH, 1 mm, the rule of the earlier tables
     drive: str = "velocity"  # how the motors follow the command: pybullet's velocity control (the joints move at
     # the command, 1.00 of it), "position+velocity" (position targets with the velocity: 1.2 times it) or
     # "position" (position targets alone: 0.34 of it); measured by benchmarks/bench_tracking.py
@@ -130,6 +132,8 @@ class ControlLoopConfig:
         if self.control_hz <= 0 or self.episode_s <= 0 or self.substeps < 1:
             raise ValueError(f"need positive control_hz, episode_s and substeps, got {self.control_hz}, "
                              f"{self.episode_s}, {self.substeps}")
+        if self.contact_depth < 0:
+            raise ValueError(f"contact_depth must be at least 0 m, got {self.contact_depth}")
         if self.drive not in DRIVES:
             raise ValueError(f"drive must be one of {', '.join(DRIVES)}, got '{self.drive}'")
 
@@ -169,9 +173,10 @@ class BulletRobot:
 
     ``step(q_target)`` drives the joints of ``joint_names`` to q_target by pybullet's position control over
     ``substeps`` physics steps; every other movable joint is held where ``reset`` put it. Self-contacts are
-    reported between links that are not adjacent: links joined by one controlled joint (through links without
-    collision geometry) and links held rigidly together (by fixed or uncontrolled joints: a caster on the base)
-    cannot collide in a way control could change, and pybullet ignores them here; every other pair counts.
+    reported between links that are not adjacent: links one movable joint apart (through links without collision
+    geometry) and links rigidly fixed together cannot collide in a way control could change, and pybullet ignores
+    them here; so does it pairs that a task finds overlapping at its start (``exempt_touching``). Every other pair
+    counts, a held joint (a tucked arm, the head, the fingers) separating links as a moving one does.
 
     Args:
         body: the articulated body the URDF is written from (``bullet_urdf``).
@@ -219,13 +224,11 @@ class BulletRobot:
         return bool(self._call("getCollisionShapeData", self.robot, link))
 
     def _exempt_pairs(self) -> None:
-        """Turn off contacts between adjacent and rigidly joined links (see the class docstring)."""
+        """Turn off contacts between links one joint apart or rigidly joined (see the class docstring)."""
         with_shape = {k for k in self.link_names if self._call("getCollisionShapeData", self.robot, k)}
 
-        controlled = set(self._controlled)
-
-        def rigid_root(k: int) -> int:  # the link that k moves with: up through joints that do not move here
-            while k != -1 and k not in controlled:
+        def rigid_root(k: int) -> int:  # the link that k moves with: up through fixed joints
+            while k != -1 and not self._movable[k]:
                 k = self._parent[k]
             return k
 
@@ -245,8 +248,21 @@ class BulletRobot:
             for b in links[i + 1:]:
                 ga, gb = group[a], group[b]
                 if ga == gb or above[ga] == gb or above[gb] == ga:
-                    self._call("setCollisionFilterPair", self.robot, self.robot, a, b, 0)
-                    self.exempt.add(tuple(sorted((self.link_names[a], self.link_names[b]))))
+                    self._exempt(a, b)
+
+    def _exempt(self, a: int, b: int) -> None:
+        self._call("setCollisionFilterPair", self.robot, self.robot, a, b, 0)
+        self.exempt.add(tuple(sorted((self.link_names[a], self.link_names[b]))))
+
+    def exempt_touching(self, q: np.ndarray, held: dict[str, float] | None = None) -> list[tuple[str, str]]:
+        """Also exempt the pairs of links that overlap at q (dof,) with ``held`` (the task's start): a contact
+        present before the robot moves is the model's, not the controller's. Returns those pairs, sorted."""
+        self.reset(q, held)
+        touching = sorted({(a, b) for (body, a, b) in self._overlaps if body == self.robot})
+        for a, b in touching:
+            self._exempt(a, b)
+        self.reset(q, held)
+        return sorted(tuple(sorted((self.link_names[a], self.link_names[b]))) for a, b in touching)
 
     def reset(self, q: np.ndarray, held: dict[str, float] | None = None) -> None:
         """Put the controlled joints at q (dof,) and the joints in ``held`` at their values, at rest."""
@@ -344,7 +360,7 @@ class BulletRobot:
         self._overlaps = {}
         self._record_overlaps(0)
 
-    def contacts(self, min_depth: float = CONTACT_DEPTH) -> list[Contact]:
+    def contacts(self, min_depth: float = 0.0) -> list[Contact]:
         """Self-contacts of the last control period between links that are not exempt, overlapping by more than
         ``min_depth`` metres in any of its sub-steps (0: any overlap), deepest first."""
         found = [Contact(self.link_names[a], self.link_names[b], **overlap)
@@ -352,7 +368,7 @@ class BulletRobot:
                  if body == self.robot and overlap["depth"] > min_depth]
         return sorted(found, key=lambda c: -c.depth)
 
-    def contacts_with(self, others: dict[int, str], min_depth: float = CONTACT_DEPTH) -> list[Contact]:
+    def contacts_with(self, others: dict[int, str], min_depth: float = 0.0) -> list[Contact]:
         """Contacts of the last control period between the robot and the bodies ``others`` (id -> the name to
         report: ``add_box``'s ids, a ``PosedBody``'s ``names``), overlapping by more than ``min_depth`` metres in
         any of its sub-steps, deepest first."""

@@ -55,6 +55,7 @@ class HandoverEnv:
         chain = self.body.chain.restricted(list(self.body.link_names), JOINTS)
         self.lower, self.upper = chain.lower, chain.upper
         self.robot = BulletRobot(self.body, JOINTS, dt=c.dt, substeps=c.substeps, collision=c.collision)
+        self.exempt_at_start = self.robot.exempt_touching(self.start_q, self.held)
         self.person = ReplayedPerson(self.robot, self.human_body, loop=False)
         self.human = self.person.posed
         self.hand_frame = self.body.frame_offset(f"hand_{HAND}_grasping_frame")
@@ -101,8 +102,9 @@ class HandoverEnv:
         """Apply joint velocities (8,) for one control period, the object still in the gripper if ``carried``,
         then move the person on to the clip's frame at the new time."""
         self.robot.step_velocity(np.asarray(qdot, dtype=np.float64))
-        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names)),
-                    "self": self.robot.contacts()}
+        depth = self.config.contact_depth
+        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names, depth)),
+                    "self": self.robot.contacts(depth)}
         human = self.pose_human(self.time_s + self.config.dt)
         if carried:
             self.carry()

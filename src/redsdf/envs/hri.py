@@ -90,6 +90,7 @@ class SharedWorkspaceEnv:
         chain = self.body.chain.restricted(list(self.body.link_names), JOINTS)
         self.lower, self.upper = chain.lower, chain.upper
         self.robot = BulletRobot(self.body, JOINTS, dt=c.dt, substeps=c.substeps, collision=c.collision)
+        self.exempt_at_start = self.robot.exempt_touching(self.start_q, self.held)
         self.table = self.robot.add_box(c.table_half_extents, c.table_centre)
         self.person = ReplayedPerson(self.robot, self.human_body, loop=True)
         self.human = self.person.posed
@@ -137,8 +138,10 @@ class SharedWorkspaceEnv:
         """Apply joint velocities (8,) rad/s (m/s for the torso) for one control period, then move the person
         on to the clip's frame at the new time."""
         self.robot.drive(qdot, self.lower, self.upper, self.config.drive)
-        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names)),
-                    "table": self.robot.contacts_with({self.table: "table"}), "self": self.robot.contacts()}
+        depth = self.config.contact_depth
+        contacts = {"human": self.person.with_speeds(self.robot.contacts_with(self.person.names, depth)),
+                    "table": self.robot.contacts_with({self.table: "table"}, depth),
+                    "self": self.robot.contacts(depth)}
         human = self.pose_human(self.time_s + self.config.dt)
         return SharedStep(self.robot.q(), self.hand(), human, contacts)
 

@@ -32,8 +32,8 @@ class WholeBodyTaskConfig(ControlLoopConfig):
     settle_s: float = 1.0  # an episode ends early once both hands have held their targets and the commanded speed
     # has stayed under settle_speed for this long: the rest of the 30 s would repeat the same still state; 0: never
     settle_speed: float = 1e-3  # rad/s (m/s for the torso), the largest joint speed of a still robot
-    drive: str = "position"  # position targets alone, as the whole-body tables were measured (the joints move at
-    # 0.34 of the command); "velocity" follows it exactly (ControlLoopConfig.drive)
+    drive: str = "velocity"  # the joints follow the command (ControlLoopConfig.drive); the whole-body tables
+    # before issue 23 were measured with "position" targets alone (the joints at 0.34 of the command)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -60,12 +60,24 @@ class WholeBodyEnv:
         self.lower, self.upper = chain.lower, chain.upper
         self.robot = BulletRobot(self.body, JOINTS, dt=self.config.dt, substeps=self.config.substeps,
                                  collision=self.config.collision)
+        self.exempt_at_start = self.robot.exempt_touching(self.start_q, self.held)
         self.hand_frames = {side: self.body.frame_offset(f"hand_{side}_grasping_frame") for side in HANDS}
         self.targets: dict[str, np.ndarray] = {}
 
     @property
     def start_q(self) -> np.ndarray:
         return np.array([self.config.start_torso, *self.config.start_arm, *self.config.start_arm])
+
+    @property
+    def start_body_q(self) -> np.ndarray:
+        """(the body's dof,) the whole robot at the start: the task's joints at ``start_q``, the rest ``held``."""
+        values = {**dict(zip(JOINTS, self.start_q)), **self.held}
+        return np.array([values.get(n, 0.0) for n in self.body.joint_names])
+
+    @property
+    def held(self) -> dict[str, float]:
+        """The joints that do not move in this task: the head looking ahead, the fingers as the URDF rests them."""
+        return {n: 0.0 for n in self.body.joint_names if n not in JOINTS}
 
     @cached_property
     def _static_robot(self):
@@ -96,15 +108,14 @@ class WholeBodyEnv:
 
     def reset(self, seed: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Start pose, new targets for ``seed``; returns q (15,) and the targets."""
-        held = {n: 0.0 for n in self.body.joint_names if n not in JOINTS}  # the head looks ahead
-        self.robot.reset(self.start_q, held)
+        self.robot.reset(self.start_q, self.held)
         self.targets = self.sample_targets(seed)
         return self.robot.q(), self.targets
 
     def step(self, qdot: np.ndarray) -> StepResult:
         """Apply joint velocities (15,) rad/s (m/s for the torso) for one control period."""
         self.robot.drive(qdot, self.lower, self.upper, self.config.drive)
-        return StepResult(self.robot.q(), self.hands(), self.robot.contacts())
+        return StepResult(self.robot.q(), self.hands(), self.robot.contacts(self.config.contact_depth))
 
     def hands(self) -> dict[str, np.ndarray]:
         """The grasping frames' positions (3,) metres, base frame, as pybullet has them."""

@@ -29,8 +29,9 @@ from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, Share
 from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import resolved_methods
-from redsdf.experiments.runner import (contact_kinds, contact_record, control_metrics, control_rows, identity,
-                                      markdown_table, mean_ci, plus_minus, run_episodes, step_times)
+from redsdf.experiments.runner import (collision_counts, contact_kinds, contact_record, control_metrics,
+                                      control_rows, exempt_pairs, identity, markdown_table, mean_ci, plus_minus,
+                                      run_episodes, step_times)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -193,6 +194,8 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     values = json.loads(setup)
     torch.set_num_threads(values["threads"])
     env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
+    if sorted(map(list, env.robot.exempt)) != values["exempt_pairs"]:
+        raise RuntimeError("this simulation exempts other link pairs than the run's set-up lists")
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
                                            values["human_model"], combine=values["combine"],
                                            human_fallback=values["human_fallback"],
@@ -214,7 +217,8 @@ def _setup(config: HriExperimentConfig, clips: dict) -> str:
     kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "human_fallback", "threads", "seed",
                                    "combine", "separation", "profile", "max_acceleration", "max_jerk")}
     models = {"self": config.self_model, "human": config.human_model, "fallback": config.human_fallback or ""}
-    return json.dumps({**kept, "clips": clips, "identity": identity(models)}, sort_keys=True)
+    return json.dumps({**kept, "clips": clips, "exempt_pairs": exempt_pairs(SharedWorkspaceEnv, config.task),
+                       "identity": identity(models)}, sort_keys=True)
 
 
 def episode_clip(setup: str, seed: int) -> tuple[str, Clip, Clamped]:
@@ -251,7 +255,8 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     for step in range(c.steps):
         answered_before = controllers.fallbacks()
         observed = (*human, motion.update(*human, env.person.stamp_s))
-        command = controller.step(q, {HAND: targets[active]}, observed={"human": observed})
+        goal = targets[min(active, len(targets) - 1)]  # after the last, the robot holds it as the person goes on
+        command = controller.step(q, {HAND: goal}, observed={"human": observed})
         if command.reason:
             faults.append(command.reason)
         slowed += command.speed_scale < 1
@@ -263,7 +268,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         distance_ms.append(command.distance_ms)
         step_ms.append(command.step_ms)
         smoothness.add(command.qdot, command.parts, command.scale, command.residual)  # the authors' measure
-        error = float(np.linalg.norm(result.hand - targets[active]))
+        error = float(np.linalg.norm(result.hand - goal))
         if trace:
             errors.append(error)
             nearest.append(command.min_distance)
@@ -272,17 +277,16 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         if hit is not None:
             collision = contact_record(*hit, steps * c.dt)
             break
-        held = held + 1 if error < c.success_radius else 0
+        held = held + 1 if error < c.success_radius and active < len(targets) else 0
         if held >= c.success_steps:
             active, held = active + 1, 0
-            controller.reset(pids_only=True)  # a new target: the PID starts afresh
-            events.append((steps * c.dt, "target switch"))
-            if active == len(targets):
-                break
+            if active < len(targets):
+                controller.reset(pids_only=True)  # a new target: the PID starts afresh
+                events.append((steps * c.dt, "target switch"))
     record = {
         "method": method, "seed": seed, "clip": clip_name, "steps": steps, "collision": collision is not None,
         "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
-        **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step(c.steps - 1))),
+        **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step())),  # over the steps run
         **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }
@@ -352,7 +356,7 @@ def summarise(records: list[dict]) -> dict[str, dict]:
         mine = [r for r in records if r["method"] == method]
         hits = [r["collision_detail"]["with"] for r in mine if r["collision"]]
         summary[method] = {
-            "episodes": len(mine), "collisions": len(hits),
+            "episodes": len(mine), **collision_counts(mine),
             "collisions_with": {what: hits.count(what) for what in ("human", "table", "self")},
             "human_contacts": contact_kinds([r["collision_detail"] for r in mine]),
             "targets": mean_ci([r["targets_reached"] for r in mine]),
@@ -382,14 +386,16 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
         parts = [f"{n} {w}" for w, n in s["collisions_with"].items() if n]
         return f"{s['collisions']}/{s['episodes']}" + (f" ({', '.join(parts)})" if parts else "")
 
-    return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])), ("# collisions", hits),
+    return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])), ("# collisions (any depth)", hits),
+                                    ("# of them deeper than 1 mm",
+                                     lambda s: f"{s.get('collisions_deep', '-')}/{s['episodes']}"),
                                     ("# contacts, robot moving towards the person",
                                      lambda s: str(s.get("human_contacts", {}).get("robot_moving", "-"))),
                                     ("# contacts, robot at rest or moving away",
                                      lambda s: str(s.get("human_contacts", {}).get("robot_still", "-"))),
                                     ("# targets (of 9)", lambda s: plus_minus(s["targets"])),
                                     ("All 9 reached", lambda s: f"{100 * s['all_targets']:.1f} %"),
-                                    *control_rows(threads), ("Fail-safe stops (steps)", lambda s: str(s["faults"])),
+                                    *control_rows(threads),
                                     ("Per-link fallbacks (steps)", lambda s: str(s.get("fallbacks", 0))),
                                     ("Attraction slowed by the separation (steps)",
                                      lambda s: str(s.get("slowed_steps", 0))),

@@ -2,10 +2,15 @@
 repulsion preset.
 
 A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``) or ``none``:
-- ``redsdf``: the learned self-collision model (body + left arm, paper III-B). The right arm's points query it at
-  the left arm's joints; the left arm's query its mirror through y = 0 at the right arm's joints.
-- ``spheres``: the paper's 30 spheres in three groups (body 18, each arm 6); each arm sphere keeps away from the
+- ``redsdf``: the learned self-collision model (body + left arm, paper III-B), one network d(x, q). The right
+  arm's points query it at the left arm's joints; the left arm's query its mirror through y = 0 at the right
+  arm's joints.
+- ``perlink``: the same, by the per-link field (a network per group of links, posed by the exact kinematics).
+- ``spheres``: the paper's 30 spheres in three groups (body 18, each arm 6), fitted to cover the links' surfaces
+  tightly, no two groups overlapping at the start pose (``model.spheres``); each arm sphere keeps away from the
   body group and from the other arm's group, the repulsion applied at its centre (IV-B).
+- ``authorspheres``: the same with the authors' sphere radii (field notes), for reference: they cover about half
+  of each arm's surface.
 - ``exact``: the exact mesh distance of each arm's points to body + other arm (not mirrored): what a learned
   field could at best give, at the cost of the meshes.
 - ``none``: the PID alone.
@@ -28,7 +33,7 @@ from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.wbc import HANDS, JOINTS
 from redsdf.model.field import Field
 
-DISTANCES = ("redsdf", "spheres", "exact")
+DISTANCES = ("redsdf", "perlink", "spheres", "authorspheres", "exact")
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
 # Chosen by benchmarks/tune_wbc.py on 12 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
 # `choose_presets`: "task" the most successful setting, "cautious" the most successful of the fewest collisions
@@ -36,12 +41,15 @@ DISTANCES = ("redsdf", "spheres", "exact")
 # redsdf's presets, so the two differ only in their distances.
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
     "redsdf": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
+    "perlink": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
     "spheres": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.1, v_bar=2.0)},
+    "authorspheres": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0),
+                      "cautious": RepulsionConfig(kappa=0.1, v_bar=2.0)},
     "exact": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
 }
 METHODS = ("none",) + tuple(f"{d}-{p}" for p in ("task", "cautious") for d in DISTANCES)
-TABLE_METHODS = ("none", "spheres-task", "redsdf-task", "spheres-cautious", "redsdf-cautious", "exact-task",
-                 "exact-cautious")  # the paper's order, then the exact distance
+TABLE_METHODS = ("none", "spheres-task", "redsdf-task", "perlink-task", "spheres-cautious", "redsdf-cautious",
+                 "perlink-cautious")  # the paper's order, each preset with both kinds of learned field
 
 
 @dataclass
@@ -110,8 +118,11 @@ class WholeBodyControllers:
     """Builds the controller of any method for TIAGo++, sharing the robot, its points and the loaded models."""
 
     def __init__(self, body, dt: float, poi: PoIConfig | None = None, pid: PIDConfig | None = None,
-                 model: "str | Field" = "tiago-self"):
-        self.body, self.dt, self.poi, self.pid, self.model = body, dt, poi or PoIConfig(), pid, model
+                 model: "str | Field" = "tiago-self", links_model: "str | Field" = "tiago-self-links",
+                 start: np.ndarray | None = None):
+        self.body, self.dt, self.poi, self.pid = body, dt, poi or PoIConfig(), pid
+        self.models = {"redsdf": model, "perlink": links_model}
+        self.start = body.default_q if start is None else np.asarray(start)  # (body dof,) where spheres are fitted
         chain = body.chain.restricted(list(body.link_names), JOINTS)
         self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
         self.hand_points = {}
@@ -138,8 +149,9 @@ class WholeBodyControllers:
 
     def _obstacles_for(self, distance: str) -> tuple[dict, list[Obstacle]]:
         if distance not in self._obstacles:
-            build = {"none": lambda: ({}, []), "redsdf": self._redsdf, "spheres": self._spheres,
-                     "exact": self._exact}[distance]
+            build = {"none": lambda: ({}, []), "redsdf": lambda: self._learned("redsdf"),
+                     "perlink": lambda: self._learned("perlink"), "spheres": lambda: self._spheres("fitted"),
+                     "authorspheres": lambda: self._spheres("authors"), "exact": self._exact}[distance]
             self._obstacles[distance] = build()
         return self._obstacles[distance]
 
@@ -147,13 +159,14 @@ class WholeBodyControllers:
     def _arm_joints(side: str) -> tuple[str, ...]:
         return ("torso_lift_joint",) + tuple(f"arm_{side}_{k}_joint" for k in range(1, 8))
 
-    def _redsdf(self) -> tuple[dict, list[Obstacle]]:
+    def _learned(self, distance: str) -> tuple[dict, list[Obstacle]]:
         import redsdf
         from redsdf.model.field import MirroredField
 
-        model = self.model if isinstance(self.model, Field) else redsdf.load(self.model)  # body + left arm
+        name = self.models[distance]
+        model = name if isinstance(name, Field) else redsdf.load(name)  # body + left arm
         if tuple(model.joint_names) != self._arm_joints("left"):
-            raise ValueError(f"model '{self.model}' is not a TIAGo++ self-collision model (body + left arm): its "
+            raise ValueError(f"model '{name}' is not a TIAGo++ self-collision model (body + left arm): its "
                              f"joints are {', '.join(model.joint_names)}")
         return self.arm_points, [
             Obstacle("body + left arm", model, "right_arm", self._arm_joints("left")),
@@ -170,10 +183,10 @@ class WholeBodyControllers:
             obstacles.append(Obstacle(f"body + {other} arm", ExactField(rest), f"{side}_arm", self._arm_joints(other)))
         return self.arm_points, obstacles
 
-    def _spheres(self) -> tuple[dict, list[Obstacle]]:
+    def _spheres(self, layout: str) -> tuple[dict, list[Obstacle]]:
         from redsdf.model.spheres import tiago_sphere_groups
 
-        spheres = tiago_sphere_groups(self.body)
+        spheres = tiago_sphere_groups(self.body, layout=layout, start=self.start)
         groups, obstacles = {}, []
         head = {n: 0.0 for n in self.body.joint_names if n not in JOINTS}
         for side, other in (("right", "left"), ("left", "right")):

@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import os
 import sys
+from dataclasses import asdict
+from functools import lru_cache
 from pathlib import Path
 from typing import Callable
 
@@ -25,6 +27,22 @@ def contact_record(what: str, contact, time_s: float) -> dict:
     return {"with": what, "links": [contact.link_a, contact.link_b], "depth_m": contact.depth, "time_s": time_s,
             "robot_speed_mps": round(contact.robot_speed, 4), "other_speed_mps": round(contact.other_speed, 4),
             "robot_moving": bool(contact.robot_speed > MOVING_TOWARDS)}
+
+
+def collision_counts(records: list[dict]) -> dict[str, int]:
+    """Episodes that ended in a contact: at any depth (the strict count, as the episodes were run) and of those,
+    deeper than 1 mm (``envs.bullet.CONTACT_DEPTH``, the rule of the earlier tables) in the step it was found."""
+    from redsdf.envs.bullet import CONTACT_DEPTH
+
+    hit = [r for r in records if r["collision"]]
+    deep = [r for r in hit if (r.get("collision_detail") or {}).get("depth_m", 1.0) > CONTACT_DEPTH]
+    return {"collisions": len(hit), "collisions_deep": len(deep)}
+
+
+def collision_rows() -> list[tuple[str, Callable]]:
+    """The table rows of ``collision_counts``."""
+    return [("# collisions (any depth)", lambda s: f"{s['collisions']}/{s['episodes']}"),
+            ("# of them deeper than 1 mm", lambda s: f"{s['collisions_deep']}/{s['episodes']}")]
 
 
 def contact_kinds(details: list[dict | None]) -> dict[str, int]:
@@ -89,6 +107,22 @@ def check_setup(out: Path, setup: str) -> None:
         write_text(path, json.dumps(wanted, indent=1))
 
 
+def exempt_pairs(env_type: type, task) -> list[list[str]]:
+    """The link pairs whose contacts a task's simulation (``env_type(task)``, its robot a ``BulletRobot``) does
+    not count: one joint apart, rigidly joined or touching at the task's start; sorted, as a run's set-up lists
+    them. Made once per task settings and process."""
+    return _exempt_pairs(env_type, type(task), json.dumps(asdict(task), sort_keys=True))
+
+
+@lru_cache(maxsize=8)
+def _exempt_pairs(env_type: type, task_type: type, task: str) -> list[list[str]]:
+    env = env_type(task_type(**json.loads(task)))
+    try:
+        return sorted(map(list, env.robot.exempt))
+    finally:
+        env.close()
+
+
 def identity(models: dict[str, str]) -> dict:
     """What an experiment's episodes depend on beyond its settings: the code (a hash of the package's source and
     its version) and each named model's weights (``models``: role -> a shipped name or folder; "" for none)."""
@@ -147,24 +181,29 @@ def mean_ci(values) -> tuple[float, float]:
 
 
 def step_times(distance_ms: list[float], step_ms: list[float]) -> dict:
-    """An episode's times per control step, ms: the median of the distance queries and of the whole step (what the
-    tables have reported), and the whole step's mean and 95th percentile (the paper reports means)."""
-    return {"distance_ms": float(np.median(distance_ms)), "step_ms": float(np.median(step_ms)),
-            "step_ms_mean": float(np.mean(step_ms)), "step_ms_p95": float(np.percentile(step_ms, 95))}
+    """An episode's times per control step, ms, of the distance queries and of the whole step: the median, the
+    mean (the paper reports means) and the 95th percentile of each."""
+    times = {}
+    for name, values in (("distance_ms", distance_ms), ("step_ms", step_ms)):
+        times.update({name: float(np.median(values)), f"{name}_mean": float(np.mean(values)),
+                      f"{name}_p95": float(np.percentile(values, 95))})
+    return times
 
 
 def control_metrics(records: list[dict]) -> dict:
     """What every experiment reports of its episodes (one method's records): smoothness over the collision-free
-    ones (mean, 95 % interval), median distance and control-step times (the median of the episodes' medians),
-    the control step's mean (95 % interval over the episodes' means) and 95th percentile (the median of the
-    episodes'), and fail-safe stops."""
-    kept = [r for r in records if "step_ms_mean" in r]  # episodes run before these were kept have none
-    return {"smoothness": mean_ci([r["smoothness"] for r in records if not r["collision"]]),
-            "distance_ms": float(np.median([r["distance_ms"] for r in records])),
-            "step_ms": float(np.median([r["step_ms"] for r in records])),
-            "step_ms_mean": mean_ci([r["step_ms_mean"] for r in kept]) if kept else None,
-            "step_ms_p95": float(np.median([r["step_ms_p95"] for r in kept])) if kept else None,
-            "faults": int(sum(r["faults"] for r in records))}
+    ones (mean, 95 % interval); for the distance queries and the whole control step, the median (of the episodes'
+    medians), the mean (95 % interval over the episodes' means) and the 95th percentile (the median of the
+    episodes'); and fail-safe stops, in steps and in episodes with any."""
+    metrics = {"smoothness": mean_ci([r["smoothness"] for r in records if not r["collision"]]),
+               "faults": int(sum(r["faults"] for r in records)),
+               "fault_episodes": int(sum(r["faults"] > 0 for r in records))}
+    for name in ("distance_ms", "step_ms"):
+        kept = [r for r in records if f"{name}_mean" in r]  # episodes run before these were kept have none
+        metrics.update({name: float(np.median([r[name] for r in records])),
+                        f"{name}_mean": mean_ci([r[f"{name}_mean"] for r in kept]) if kept else None,
+                        f"{name}_p95": float(np.median([r[f"{name}_p95"] for r in kept])) if kept else None})
+    return metrics
 
 
 def plus_minus(value: tuple[float, float], digits: int = 2) -> str:
@@ -173,12 +212,17 @@ def plus_minus(value: tuple[float, float], digits: int = 2) -> str:
 
 
 def control_rows(threads: int) -> list[tuple[str, Callable]]:
-    """The table rows of ``control_metrics``' smoothness and times."""
+    """The table rows of ``control_metrics``: smoothness, times (median; mean ± 95 % interval / p95) and
+    fail-safe stops."""
+
+    def times(name: str) -> Callable:
+        return lambda s: "-" if s.get(f"{name}_mean") is None else \
+            f"{s[name]:.2f}; {plus_minus(s[f'{name}_mean'])} / {s[f'{name}_p95']:.2f}"
+
     return [("Smoothness", lambda s: plus_minus(s["smoothness"])),
-            (f"Distance time (ms, {threads} thread)", lambda s: f"{s['distance_ms']:.2f}"),
-            (f"Control step (ms, {threads} thread)", lambda s: f"{s['step_ms']:.2f}"),
-            ("Control step mean / p95 (ms)", lambda s: "-" if s.get("step_ms_mean") is None else
-             f"{plus_minus(s['step_ms_mean'])} / {s['step_ms_p95']:.2f}")]
+            (f"Distance time (ms, {threads} thread): median; mean / p95", times("distance_ms")),
+            (f"Control step (ms, {threads} thread): median; mean / p95", times("step_ms")),
+            ("Fail-safe stops (steps; episodes)", lambda s: f"{s['faults']}; {s.get('fault_episodes', '-')}")]
 
 
 def markdown_table(summary: dict[str, dict], rows: list[tuple[str, Callable]]) -> str:

@@ -15,8 +15,9 @@ import numpy as np
 from redsdf.control.smoothness import Smoothness
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method, resolved_methods
-from redsdf.experiments.runner import (control_metrics, control_rows, identity, markdown_table, mean_ci, plus_minus,
-                                      run_episodes, step_times)
+from redsdf.experiments.runner import (collision_counts, collision_rows, contact_record, control_metrics,
+                                      control_rows, exempt_pairs, identity, markdown_table, mean_ci, plus_minus, run_episodes,
+                                      step_times)
 
 
 @dataclass
@@ -28,7 +29,8 @@ class WholeBodyExperimentConfig:
     seed: int = 0  # the evaluation seeds; presets were tuned on seeds from 100000 up
     task: WholeBodyTaskConfig = field(default_factory=WholeBodyTaskConfig)
     poi: PoIConfig = field(default_factory=PoIConfig)
-    model: str = "tiago-self"  # the self-collision model of the redsdf methods
+    model: str = "tiago-self"  # the self-collision model of the redsdf methods: one network d(x, q)
+    links_model: str = "tiago-self-links"  # the per-link self-collision model of the perlink methods
     threads: int = 1  # torch threads per worker; timings are reported for this many
 
     def __post_init__(self) -> None:
@@ -49,7 +51,10 @@ def _scene(setup: str) -> tuple[WholeBodyEnv, WholeBodyControllers]:
     values = json.loads(setup)
     torch.set_num_threads(values["threads"])
     env = WholeBodyEnv(WholeBodyTaskConfig(**values["task"]))
-    return env, WholeBodyControllers(env.body, env.config.dt, PoIConfig(**values["poi"]), model=values["model"])
+    if sorted(map(list, env.robot.exempt)) != values["exempt_pairs"]:
+        raise RuntimeError("this simulation exempts other link pairs than the run's set-up lists")
+    return env, WholeBodyControllers(env.body, env.config.dt, PoIConfig(**values["poi"]), model=values["model"],
+                                     links_model=values["links_model"], start=env.start_body_q)
 
 
 @lru_cache(maxsize=16)
@@ -58,13 +63,15 @@ def _controller(setup: str, method: str):
 
 
 def _setup(config: WholeBodyExperimentConfig) -> str:
-    """What every episode shares, as a JSON string: the task, the points, the model (and its weights' hash), the
-    threads and the code's version; not the methods or the number of episodes, so that a run can grow."""
+    """What every episode shares, as a JSON string: the task, the points, the models (and their weights' hashes),
+    the link pairs whose contacts do not count, the threads and the code's version; not the methods or the number
+    of episodes, so that a run can grow."""
     values = config.to_dict()
-    kept = {k: values[k] for k in ("task", "poi", "model", "threads")}
-    model = config.model if isinstance(config.model, str) else ""
-    return json.dumps({**kept, "identity": identity({"model": model})}, sort_keys=True)
-
+    kept = {k: values[k] for k in ("task", "poi", "model", "links_model", "threads")}
+    models = {role: name if isinstance(name, str) else "" for role, name in
+              (("model", config.model), ("links_model", config.links_model))}
+    return json.dumps({**kept, "exempt_pairs": exempt_pairs(WholeBodyEnv, config.task), "identity": identity(models)},
+                      sort_keys=True)
 
 
 def run_episode(setup: str, method: str, seed: int, trace: bool = False, observer=None) -> dict:
@@ -100,8 +107,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
             nearest.append(command.min_distance)
             speeds.append(float(np.abs(command.qdot).max()))
         if result.contacts:
-            first = result.contacts[0]
-            collision = {"links": [first.link_a, first.link_b], "depth_m": first.depth, "time_s": steps * c.dt}
+            collision = contact_record("self", result.contacts[0], steps * c.dt)
             break
         held = held + 1 if max(error.values()) < c.success_radius else 0
         if held > c.success_steps and reach_step is None:
@@ -143,7 +149,7 @@ def summarise(records: list[dict]) -> dict[str, dict]:
         mine = [r for r in records if r["method"] == method]
         summary[method] = {
             "episodes": len(mine), "success_rate": float(np.mean([r["success"] for r in mine])),
-            "collisions": int(sum(r["collision"] for r in mine)),
+            **collision_counts(mine),
             "final_error_cm": mean_ci([100 * r["final_error_m"] for r in mine]),
             "reach_time_s": mean_ci([r["reach_time_s"] for r in mine]),
             **control_metrics(mine),
@@ -155,7 +161,7 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
     """A markdown table laid out like the paper's Table I (methods as columns)."""
     return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])),
                                     ("Success rate", lambda s: f"{100 * s['success_rate']:.1f} %"),
-                                    ("# collisions", lambda s: f"{s['collisions']}/{s['episodes']}"),
+                                    *collision_rows(),
                                     ("Final err. (cm)", lambda s: plus_minus(s["final_error_cm"])),
                                     ("Reach time (s)", lambda s: plus_minus(s["reach_time_s"])),
                                     *control_rows(threads)])
