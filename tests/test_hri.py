@@ -135,7 +135,7 @@ def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
     """The same target with the person away and in the way: without avoidance of the person the hand reaches it in
     the first case and runs into the person's chest in the second; the hands-only baseline, whose spheres never
     come within its reach, moves exactly as no avoidance; ReDSDF keeps the arm off the person for the whole
-    episode, and so cannot reach a target inside it."""
+    episode, and so cannot reach a target inside it. A reached last target is held to the episode's end."""
     from redsdf.experiments.hri import _scene, format_table, run_episode, summarise
 
     setup = scripted_setup
@@ -145,15 +145,17 @@ def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
     assert reached["clip"] == "away" and not reached["collision"], reached["collision_detail"]
     assert reached["targets_reached"] == 1 and reached["success"], "nothing in the way: the hand must reach T"
     errors = np.array(reached["trace"]["hand_error_m"])
-    assert len(errors) == reached["steps"] < steps
+    assert len(errors) == reached["steps"] == steps, "the episode runs its whole length after the last target"
     held = task.success_steps
-    assert (errors[-held:] < task.success_radius).all() and errors[-held - 1] >= task.success_radius, (
-        f"the episode ends on the {held}th consecutive step within {task.success_radius} m: {errors[-held - 2:]}")
+    within = errors < task.success_radius
+    first = next(k for k in range(steps) if within[k:k + held].all() and len(within[k:k + held]) == held)
+    assert first > 0 and not within[first - 1], "reached on the first run of consecutive steps within the radius"
+    assert within[first:].all(), f"then held: {errors[first:].max():.4f} m at most"
     blocked = run_episode(setup, "none", 1)
     assert blocked["clip"] == "in_the_way" and blocked["collision"] and blocked["targets_reached"] == 0
     hit = blocked["collision_detail"]
     assert hit["with"] == "human" and hit["links"][1] == "middle_thorax", hit
-    assert hit["time_s"] >= 0.1, f"the robot starts clear of the person and is driven into it: {hit}"
+    assert hit["time_s"] >= 4 * task.dt, f"the robot starts clear of the person and is driven into it: {hit}"
     hands = run_episode(setup, "hands-cautious", 1)
     same = ("steps", "collision", "collision_detail", "targets_reached", "smoothness")
     assert {k: hands[k] for k in same} == {k: blocked[k] for k in same}, "the hand spheres never push"
@@ -165,7 +167,7 @@ def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
     rows = markdown_rows(table)
     assert table.splitlines()[0] == "| | none | hands-cautious | redsdf-cautious |"
     assert rows["Episodes"] == ["2", "1", "1"]
-    assert rows["# collisions"] == ["1/2 (1 human)", "1/1 (1 human)", "0/1"]
+    assert rows["# collisions (any depth)"] == ["1/2 (1 human)", "1/1 (1 human)", "0/1"]
     # none: targets 1 and 0, mean 0.5 +- 1.96 s / sqrt(2) with s = sqrt(0.5): 0.98
     assert rows["# targets (of 9)"] == ["0.50 ± 0.98", "0.00 ± 0.00", "0.00 ± 0.00"]
     assert rows["All 9 reached"] == ["50.0 %", "0.0 %", "0.0 %"]
@@ -243,7 +245,7 @@ def test_hri_command_end_to_end(tmp_path, capsys, scripted_clips, human_joints):
     table = (out / "table.md").read_text()
     assert printed.startswith(table), "the command prints the table it wrote"
     rows = markdown_rows(table)
-    assert rows["Episodes"] == ["2", "2"] and rows["# collisions"] == ["1/2 (1 human)", "1/2 (1 human)"]
+    assert rows["Episodes"] == ["2", "2"] and rows["# collisions (any depth)"] == ["1/2 (1 human)", "1/2 (1 human)"]
     assert rows["# targets (of 9)"] == ["0.00 ± 0.00", "0.00 ± 0.00"] and rows["All 9 reached"] == ["0.0 %", "0.0 %"]
     for k, method in enumerate(("none", "redsdf-task")):
         # smoothness over the collision-free episode alone (seed 0): its value, an interval of 0 for one episode

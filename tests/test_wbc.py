@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 from redsdf.cli import main
+from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.envs.wbc import HANDS, JOINTS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import METHODS, parse_method
 from redsdf.experiments.runner import choose_presets
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, _setup, run_episode, run_experiment, summarise
 from conftest import markdown_rows
 
-TIMINGS = ("distance_ms", "step_ms", "step_ms_mean", "step_ms_p95")
+TIMINGS = ("distance_ms", "step_ms", "distance_ms_mean", "distance_ms_p95", "step_ms_mean", "step_ms_p95")
 SHORT_S = 0.25  # seconds: the resumed experiment's and the command's episodes, one set-up (one simulation) for both
 
 
@@ -29,13 +30,17 @@ def env() -> WholeBodyEnv:
     return _scene(_short_setup())[0]
 
 
-def test_only_adjacent_and_rigidly_joined_links_are_exempt(env):
+def test_only_links_one_joint_apart_rigidly_joined_or_touching_at_the_start_are_exempt(env):
     exempt = env.robot.exempt
     assert ("arm_left_1_link", "torso_lift_link") in exempt, "one joint apart"
     assert ("arm_left_6_link", "arm_left_tool_link") in exempt, "one joint apart through arm_left_7_link"
     assert ("torso_fixed_column_link", "torso_fixed_link") in exempt, "rigidly fixed together"
+    assert ("head_1_link", "torso_lift_link") in exempt, "one held joint apart"
+    assert ("base_link", "caster_back_left_2_link") in env.exempt_at_start, "two joints apart, touching at the start"
+    assert set(env.exempt_at_start) <= exempt
     for pair in (("arm_left_2_link", "torso_lift_link"), ("hand_left_palm_link", "hand_right_palm_link"),
-                 ("arm_right_5_link", "torso_fixed_column_link"), ("head_2_link", "hand_right_palm_link")):
+                 ("arm_right_5_link", "torso_fixed_column_link"), ("head_2_link", "hand_right_palm_link"),
+                 ("arm_left_1_link", "head_2_link"), ("arm_right_2_link", "head_1_link")):  # the held head counts
         assert tuple(sorted(pair)) not in exempt, f"{pair} can collide and must count"
     assert len(env.robot.link_names) <= 128, "pybullet holds at most 128 links"
 
@@ -146,7 +151,11 @@ def test_wbc_command_end_to_end(tmp_path, capsys, env):
         mine = [r for r in records if r["method"] == method]
         assert rows["Episodes"][k] == "2"
         assert rows["Success rate"][k] == f"{100 * np.mean([r['success'] for r in mine]):.1f} %"
-        assert rows["# collisions"][k] == f"{sum(r['collision'] for r in mine)}/2"
+        assert rows["# collisions (any depth)"][k] == f"{sum(r['collision'] for r in mine)}/2"
+        deep = sum(r["collision"] and r["collision_detail"]["depth_m"] > 0.001 for r in mine)
+        assert rows["# of them deeper than 1 mm"][k] == f"{deep}/2"
+        assert rows["Fail-safe stops (steps; episodes)"][k] == \
+            f"{sum(r['faults'] for r in mine)}; {sum(r['faults'] > 0 for r in mine)}"
         assert rows["Final err. (cm)"][k] == _mean_and_interval([100 * r["final_error_m"] for r in mine])
         assert rows["Reach time (s)"][k] == _mean_and_interval([r["reach_time_s"] for r in mine])
     csv = (out / "episodes.csv").read_text().splitlines()
@@ -171,7 +180,7 @@ def test_simulated_contacts_agree_with_the_exact_mesh_check(env):
         full = body.default_q.copy()
         full[[body.joint_names.index(n) for n in JOINTS]] = q
         meshes = [p for p in body.collisions(full) if tuple(sorted(p)) not in robot.exempt]
-        verdicts.append((bool(robot.contacts()), bool(meshes)))
+        verdicts.append((bool(robot.contacts(CONTACT_DEPTH)), bool(meshes)))
     assert sum(a == b for a, b in verdicts) >= 22, verdicts
     assert sum(b for _, b in verdicts) >= 3, "the sample must hold some collisions to compare"
 
