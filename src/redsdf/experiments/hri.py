@@ -28,7 +28,7 @@ from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
 from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
-from redsdf.experiments.methods import resolved_methods
+from redsdf.experiments.methods import CAUTIOUS_PERLINK, resolved_methods
 from redsdf.experiments.runner import (collision_counts, contact_kinds, contact_record, control_metrics,
                                       control_rows, exempt_pairs, identity, markdown_table, mean_ci, plus_minus,
                                       run_episodes, step_times)
@@ -47,7 +47,7 @@ PRESETS: dict[str, dict[str, RepulsionConfig]] = {
     "redsdf": {"task": RepulsionConfig(kappa=0.10, v_bar=3.0), "cautious": RepulsionConfig(kappa=0.15, v_bar=3.0)},
 }
 TABLE_REPULSION = RepulsionConfig(kappa=0.05, v_bar=1.5)  # the authors' table field
-SELF_REPULSION = RepulsionConfig(kappa=0.05, v_bar=2.0)  # whole-body control's task preset (methods.PRESETS)
+SELF_REPULSION = CAUTIOUS_PERLINK  # the per-link self-collision model's cautious whole-body preset
 METHODS = ("none",) + tuple(f"{d}-{p}" for p in ("task", "cautious") for d in DISTANCES)
 TABLE_METHODS = ("none", "hands-task", "redsdf-task", "hands-cautious", "redsdf-cautious")  # the paper's order
 HAND_RADIUS = 0.07  # metres: the authors' hand spheres

@@ -35,17 +35,19 @@ from redsdf.model.field import Field
 
 DISTANCES = ("redsdf", "perlink", "spheres", "authorspheres", "exact")
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
-# Chosen by benchmarks/tune_wbc.py on 12 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
-# `choose_presets`: "task" the most successful setting, "cautious" the most successful of the fewest collisions
-# among the settings that repel at least as strongly; the table is docs/wbc_tuning.md. The exact distance takes
-# redsdf's presets, so the two differ only in their distances.
+# Chosen by benchmarks/tune_wbc.py on 6 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
+# `choose_presets`, for velocity control, contacts at any depth and the fitted spheres (issue 23): "task" the most
+# successful setting, "cautious" the most successful of the fewest collisions among the settings that repel at
+# least as strongly; the table is docs/wbc_tuning.md. The exact distance takes the per-link field's presets (both
+# near-exact), the authors' spheres the fitted spheres'.
+TASK_PERLINK, CAUTIOUS_PERLINK = RepulsionConfig(kappa=0.05, v_bar=0.8), RepulsionConfig(kappa=0.05, v_bar=2.0)
+TASK_SPHERES, CAUTIOUS_SPHERES = RepulsionConfig(kappa=0.03, v_bar=1.0), RepulsionConfig(kappa=0.03, v_bar=2.0)
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
-    "redsdf": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
-    "perlink": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
-    "spheres": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.1, v_bar=2.0)},
-    "authorspheres": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0),
-                      "cautious": RepulsionConfig(kappa=0.1, v_bar=2.0)},
-    "exact": {"task": RepulsionConfig(kappa=0.05, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
+    "redsdf": {"task": RepulsionConfig(kappa=0.12, v_bar=0.8), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
+    "perlink": {"task": TASK_PERLINK, "cautious": CAUTIOUS_PERLINK},
+    "spheres": {"task": TASK_SPHERES, "cautious": CAUTIOUS_SPHERES},
+    "authorspheres": {"task": TASK_SPHERES, "cautious": CAUTIOUS_SPHERES},
+    "exact": {"task": TASK_PERLINK, "cautious": CAUTIOUS_PERLINK},
 }
 METHODS = ("none",) + tuple(f"{d}-{p}" for p in ("task", "cautious") for d in DISTANCES)
 TABLE_METHODS = ("none", "spheres-task", "redsdf-task", "perlink-task", "spheres-cautious", "redsdf-cautious",
