@@ -59,3 +59,29 @@ def test_identity_follows_the_weights_of_the_models(tmp_path):
     after = identity({"self": str(model), "none": ""})
     assert after["models"]["self"]["sha256"] != before["models"]["self"]["sha256"]
     assert after["code"] == before["code"]
+
+
+def test_metrics_on_hand_computed_episodes():
+    """Step times, contact counts and the shared metrics of three made-up episodes, computed by hand."""
+    from redsdf.experiments.runner import collision_counts, control_metrics, mean_ci, step_times
+
+    times = step_times([1.0, 2.0, 3.0, 4.0, 100.0], [2.0, 2.0, 2.0, 2.0, 2.0])
+    assert times["distance_ms"] == 3.0 and times["distance_ms_mean"] == 22.0
+    assert times["distance_ms_p95"] == pytest.approx(4.0 + 0.8 * 96.0), "numpy's linear percentile"
+    assert times["step_ms"] == times["step_ms_mean"] == times["step_ms_p95"] == 2.0
+
+    def episode(collision_depth, smoothness, faults, step_mean):
+        detail = None if collision_depth is None else {"depth_m": collision_depth}
+        return {"collision": detail is not None, "collision_detail": detail, "smoothness": smoothness,
+                "faults": faults, "distance_ms": 1.0, "step_ms": step_mean, "distance_ms_mean": 1.0,
+                "distance_ms_p95": 1.5, "step_ms_mean": step_mean, "step_ms_p95": 2 * step_mean}
+
+    records = [episode(None, 1.0, 0, 2.0), episode(None, 3.0, 5, 4.0), episode(0.0004, 99.0, 0, 6.0),
+               episode(0.002, 50.0, 1, 8.0)]
+    assert collision_counts(records) == {"collisions": 2, "collisions_deep": 1}
+    metrics = control_metrics(records)
+    assert metrics["smoothness"] == mean_ci([1.0, 3.0]), "over the collision-free episodes"
+    assert metrics["smoothness"][0] == 2.0 and metrics["smoothness"][1] == pytest.approx(1.96 * 2 ** 0.5 / 2 ** 0.5)
+    assert metrics["faults"] == 6 and metrics["fault_episodes"] == 2
+    assert metrics["step_ms"] == 5.0 and metrics["step_ms_p95"] == 10.0, "medians over the episodes"
+    assert metrics["step_ms_mean"][0] == 5.0

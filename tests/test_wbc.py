@@ -229,3 +229,20 @@ def test_a_margin_method_queries_its_obstacles_conservatively():
     assert [o.conservative for o in careful.obstacles] == [True, True]
     margin = careful.obstacles[0].field.safety_margin
     assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
+
+
+REACH_S = 2.0
+REACH = _scripted(REACH_S, 0.62, 0.2, 0.75, model="tiago-self-links")
+
+
+def test_a_scripted_reach_succeeds_at_the_reach_time_its_trace_gives():
+    """Targets a few centimetres from where the hands start, nothing in the way: the PIDs alone reach them, and the
+    reach time is the step on which both hands have been within 3 cm for more than 10 consecutive steps."""
+    task = WholeBodyTaskConfig(episode_s=REACH_S)
+    record = run_episode(REACH, "none", 0, trace=True)
+    assert record["success"] and not record["collision"] and record["faults"] == 0
+    within = np.array(record["trace"]["hand_error_m"]).max(axis=1) < task.success_radius
+    run = task.success_steps + 1
+    first = next(k for k in range(len(within) - run + 1) if within[k:k + run].all())
+    assert record["reach_time_s"] == pytest.approx((first + run) * task.dt)
+    assert 0.2 < record["reach_time_s"] < 1.5, "a few centimetres at the PID's pace"
