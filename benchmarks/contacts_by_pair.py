@@ -1,0 +1,50 @@
+"""The contacts that ended an experiment's episodes, by method: which links touched, how deep, who moved.
+
+    python benchmarks/contacts_by_pair.py runs/wbc23 [runs/hri23 ...]
+
+Reads each run folder's episodes.jsonl (whole-body or shared-workspace) and prints a markdown table per folder:
+per method and pair of links (or link and the person or table), the number of episodes that ended in a contact
+there, how many of those deeper than 1 mm (the earlier tables' rule), how many with the robot moving towards what
+it touched (faster than 5 cm/s along the contact normal, ``experiments.runner.MOVING_TOWARDS``) and the deepest.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+
+from redsdf.envs.bullet import CONTACT_DEPTH
+from redsdf.experiments.runner import EPISODES_FILE, read_records
+
+
+def contact_table(folder: Path) -> str:
+    """The markdown table of the contacts in ``folder``'s episodes (see the module docstring)."""
+    rows: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    episodes: dict[str, int] = defaultdict(int)
+    for (method, _), record in sorted(read_records(folder / EPISODES_FILE).items()):
+        episodes[method] += 1
+        detail = record.get("collision_detail")
+        if record["collision"] and detail:
+            rows[(method, " - ".join(detail["links"]))].append(detail)
+    lines = [f"{folder}: {sum(episodes.values())} episodes", "",
+             "| method | links | episodes | deeper than 1 mm | robot moving towards it | deepest (mm) |",
+             "|---|---|---:|---:|---:|---:|"]
+    for (method, links), found in sorted(rows.items()):
+        deep = sum(d["depth_m"] > CONTACT_DEPTH for d in found)
+        moving = sum(d.get("robot_moving", True) for d in found)
+        deepest = 1000 * max(d["depth_m"] for d in found)
+        lines.append(f"| {method} (of {episodes[method]}) | {links} | {len(found)} | {deep} | {moving} | "
+                     f"{deepest:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    for folder in parser.parse_args().folders:
+        print(contact_table(folder))
+
+
+if __name__ == "__main__":
+    main()
