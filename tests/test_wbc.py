@@ -191,11 +191,11 @@ def test_simulated_contacts_agree_with_the_exact_mesh_check(env):
 START_ARM = (0.7, 0.0, np.pi / 2, np.pi / 2, 0.0, 0.0, 0.0)
 
 
-def _scripted(episode_s: float, x: float, y_left: float, z: float, model: str) -> str:
+def _scripted(episode_s: float, x: float, y_left: float, z: float, model: str, **shaping) -> str:
     """The set-up of episodes whose targets are fixed: left hand (x, y_left, z), right hand (x, -y_left, z)."""
     task = WholeBodyTaskConfig(episode_s=episode_s, start_arm=START_ARM, target_x=(x, x), target_z=(z, z),
                                target_y={"left": (y_left, y_left), "right": (-y_left, -y_left)})
-    return _setup(WholeBodyExperimentConfig(episodes=1, methods=("none",), task=task, model=model))
+    return _setup(WholeBodyExperimentConfig(episodes=1, methods=("none",), task=task, model=model, **shaping))
 
 
 CROSSING_S = 0.75
@@ -246,3 +246,20 @@ def test_a_scripted_reach_succeeds_at_the_reach_time_its_trace_gives():
     first = next(k for k in range(len(within) - run + 1) if within[k:k + run].all())
     assert record["reach_time_s"] == pytest.approx((first + run) * task.dt)
     assert 0.2 < record["reach_time_s"] < 1.5, "a few centimetres at the PID's pace"
+
+
+def test_command_shaping_reaches_every_whole_body_controller():
+    """--combine, --profile and the rate bounds of issue 25 are the run's, for every method: each controller built
+    for the set-up carries them, and the shaped per-link controller still reaches the scripted targets."""
+    from redsdf.experiments.wbc import _scene
+
+    setup = _scripted(REACH_S, 0.62, 0.2, 0.75, model="tiago-self-links", combine="faded", profile="smooth",
+                      max_acceleration=20.0, max_jerk=2000.0)
+    builder = _scene(setup)[1]
+    for method in ("perlink-task", "spheres-cautious"):
+        controller = builder.controller(method)
+        assert controller.combine == "faded" and controller.repulsion.profile == "smooth"
+        assert (controller.max_acceleration == 20.0).all() and (controller.max_jerk == 2000.0).all()
+    assert run_episode(setup, "perlink-task", 0)["success"]
+    with pytest.raises(ValueError, match="combine must be one of"):
+        WholeBodyExperimentConfig(combine="median")

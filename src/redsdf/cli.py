@@ -387,7 +387,8 @@ def cmd_wbc(args) -> None:
 
     methods = tuple(m for group in args.methods for m in group.split(",") if m)
     config = WholeBodyExperimentConfig(episodes=args.episodes, seed=args.seed, model=args.model,
-                                       links_model=args.links_model,
+                                       links_model=args.links_model, combine=args.combine, profile=args.profile,
+                                       max_acceleration=args.max_acceleration, max_jerk=args.max_jerk,
                                        task=WholeBodyTaskConfig(episode_s=args.episode_seconds, drive=args.drive,
                                                                 contact_depth=args.contact_depth),
                                        **({"methods": methods} if methods else {}))
@@ -470,6 +471,22 @@ def cmd_track(args) -> None:
     for frame, reason in list(summary["not_solved"].items())[:5]:
         print(f"  frame {frame} not solved: {reason}")
     print(f"poses (track.npz), clip (clip.npz) and fit errors (fit.json) in {out}")
+
+
+def _add_command_shaping_options(parser: argparse.ArgumentParser, config_type: type) -> None:
+    """--combine, --profile, --max-acceleration, --max-jerk (issue 25), defaults from the experiment's config."""
+    from redsdf.control.apf import COMBINATIONS, PROFILES
+
+    parser.add_argument("--combine", choices=COMBINATIONS, default=config_type.combine, help="a point's pushes over "
+                        "its obstacles: their mean (eq. 7), the mean over those within kappa, or faded: that mean "
+                        "with weights fading out towards kappa (no jump)")
+    parser.add_argument("--profile", choices=PROFILES, default=config_type.profile, help="every push's speed over "
+                        "distance: eq. 6's linear one, or smooth: v_bar (1 - d / kappa)^2, its slope continuous at "
+                        "kappa")
+    parser.add_argument("--max-acceleration", type=float, metavar="RAD_S2", help="bound each joint's command "
+                        "change per step to this acceleration (default: unbounded, as the paper)")
+    parser.add_argument("--max-jerk", type=float, metavar="RAD_S3", help="bound each joint's change of the change "
+                        "to this jerk")
 
 
 def _add_contact_depth_option(parser: argparse.ArgumentParser) -> None:
@@ -651,13 +668,13 @@ def build_parser() -> argparse.ArgumentParser:
     wb.add_argument("--drive", choices=DRIVES, default=WholeBodyTaskConfig.drive, help="how pybullet's motors "
                     "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "
                     "it) or position targets alone (0.34 times it)")
+    _add_command_shaping_options(wb, WholeBodyExperimentConfig)
     wb.add_argument("--workers", type=int, help="local processes (default: all cores)")
     wb.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
     wb.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
     wb.add_argument("--quiet", action="store_true", help="no progress bar")
     wb.set_defaults(run=cmd_wbc)
 
-    from redsdf.control.apf import COMBINATIONS, PROFILES
     from redsdf.control.separation import SeparationConfig
     from redsdf.envs.hri import SharedWorkspaceConfig
     from redsdf.experiments.hri import METHODS as HRI_METHODS
@@ -697,16 +714,7 @@ def build_parser() -> argparse.ArgumentParser:
     hr.add_argument("--drive", choices=DRIVES, default=SharedWorkspaceConfig.drive, help="how pybullet's motors "
                     "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "
                     "it) or position targets alone (0.34 times it)")
-    hr.add_argument("--combine", choices=COMBINATIONS, default=HriExperimentConfig.combine,
-                    help="a point's pushes over the person, the table and the body: their mean (eq. 7), the mean "
-                    "over those within kappa, or faded: that mean with weights fading out towards kappa (no jump)")
-    hr.add_argument("--profile", choices=PROFILES, default=HriExperimentConfig.profile, help="every push's speed "
-                    "over distance: eq. 6's linear one, or smooth: v_bar (1 - d / kappa)^2, its slope continuous at "
-                    "kappa")
-    hr.add_argument("--max-acceleration", type=float, metavar="RAD_S2", help="bound each joint's command change "
-                    "per step to this acceleration (default: unbounded, as the paper)")
-    hr.add_argument("--max-jerk", type=float, metavar="RAD_S3", help="bound each joint's change of the change to "
-                    "this jerk")
+    _add_command_shaping_options(hr, HriExperimentConfig)
     hr.add_argument("--workers", type=int, help="local processes (default: all cores)")
     hr.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
     hr.add_argument("--no-pictures", action="store_true", help="only episodes and the table")

@@ -26,7 +26,7 @@ from redsdf.control.separation import MotionEstimator, SeparationConfig
 from redsdf.control.smoothness import Smoothness
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
-from redsdf.experiments.methods import PERSON_LINKS, PoIConfig, fallbacks, person_field, split_options
+from redsdf.experiments.methods import PERSON_LINKS, CommandShaping, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import CAUTIOUS_PERLINK, resolved_methods
 from redsdf.experiments.runner import (collision_counts, contact_kinds, contact_record, control_metrics,
@@ -87,12 +87,7 @@ class HriExperimentConfig:
     max_jerk: float | None = None  # rad/s^3 per joint, the same for the change of the change
 
     def __post_init__(self) -> None:
-        from redsdf.control.apf import COMBINATIONS, PROFILES
-
-        if self.combine not in COMBINATIONS:
-            raise ValueError(f"combine must be one of {', '.join(COMBINATIONS)}, got '{self.combine}'")
-        if self.profile not in PROFILES:
-            raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got '{self.profile}'")
+        CommandShaping(self.combine, self.profile, self.max_acceleration, self.max_jerk)  # checks them
         from redsdf.motion.pick_place import MOTIONS
 
         if self.motion not in MOTIONS:
@@ -112,12 +107,11 @@ class SharedWorkspaceControllers:
     """Builds the controller of any method, sharing the robot's points and the loaded models."""
 
     def __init__(self, env: SharedWorkspaceEnv, poi: PoIConfig, self_model: str, human_model: str,
-                 pid: PIDConfig | None = None, combine: str = "active", human_fallback: str = PERSON_LINKS,
-                 separation: SeparationConfig | None = None, profile: str = "linear",
-                 rate_bounds: tuple[float | None, float | None] = (None, None)):
-        self.env, self.self_model, self.human_model, self.pid, self.combine = env, self_model, human_model, pid, combine
+                 pid: PIDConfig | None = None, shaping: CommandShaping | None = None,
+                 human_fallback: str = PERSON_LINKS, separation: SeparationConfig | None = None):
+        self.env, self.self_model, self.human_model, self.pid = env, self_model, human_model, pid
+        self.shaping = shaping or CommandShaping(combine="active")
         self.human_fallback, self.separation = human_fallback, separation or SeparationConfig()
-        self.profile, self.rate_bounds = profile, rate_bounds
         body = env.body
         chain = body.chain.restricted(list(body.link_names), JOINTS)
         self.lower, self.upper, self.max_speed = chain.lower, chain.upper, chain.velocity
@@ -145,7 +139,7 @@ class SharedWorkspaceControllers:
                          repulsion=self._shaped(TABLE_REPULSION))]
 
     def _shaped(self, repulsion: RepulsionConfig | None) -> RepulsionConfig | None:
-        return None if repulsion is None else replace(repulsion, profile=self.profile)
+        return None if repulsion is None else replace(repulsion, profile=self.shaping.profile)
 
     def human_field(self, distance: str):
         """The person's field of a distance model (loaded once); a single network comes with its per-link fallback
@@ -182,8 +176,8 @@ class SharedWorkspaceControllers:
             raise ValueError(f"'{method}': no avoidance of the person takes no options")
         return Controller(self.kinematics, {HAND: "hand"}, obstacles, self.lower, self.upper, self.max_speed,
                           repulsion=repulsion or self._shaped(PRESETS["redsdf"]["task"]), pid=self.pid,
-                          dt=self.env.config.dt, combine=self.combine, max_acceleration=self.rate_bounds[0],
-                          max_jerk=self.rate_bounds[1])
+                          dt=self.env.config.dt, combine=self.shaping.combine,
+                          max_acceleration=self.shaping.max_acceleration, max_jerk=self.shaping.max_jerk)
 
 
 @lru_cache(maxsize=2)
@@ -196,12 +190,11 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
     if sorted(map(list, env.robot.exempt)) != values["exempt_pairs"]:
         raise RuntimeError("this simulation exempts other link pairs than the run's set-up lists")
+    shaping = CommandShaping(values["combine"], values["profile"], values["max_acceleration"], values["max_jerk"])
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
-                                           values["human_model"], combine=values["combine"],
+                                           values["human_model"], shaping=shaping,
                                            human_fallback=values["human_fallback"],
-                                           separation=SeparationConfig(**values["separation"]),
-                                           profile=values["profile"],
-                                           rate_bounds=(values["max_acceleration"], values["max_jerk"]))
+                                           separation=SeparationConfig(**values["separation"]))
 
 
 @lru_cache(maxsize=16)

@@ -64,6 +64,26 @@ class PoIConfig:
     seed: int = 0
 
 
+@dataclass(frozen=True)
+class CommandShaping:
+    """How a controller shapes its command (issue 25), the same for every method of a run: how a point's pushes
+    combine (``Controller.combine``), the push's profile over distance (``RepulsionConfig.profile``) and per-joint
+    bounds on the command's change, rad/s^2 and rad/s^3 (None: unbounded)."""
+
+    combine: str = "mean"  # eq. 7
+    profile: str = "linear"  # eq. 6
+    max_acceleration: float | None = None
+    max_jerk: float | None = None
+
+    def __post_init__(self) -> None:
+        from redsdf.control.apf import COMBINATIONS, PROFILES
+
+        if self.combine not in COMBINATIONS:
+            raise ValueError(f"combine must be one of {', '.join(COMBINATIONS)}, got '{self.combine}'")
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got '{self.profile}'")
+
+
 OPTIONS = {  # what a method name may end in, "+option" each
     "margin": "the learned field queried conservatively, its safety margin subtracted (Obstacle.conservative)",
     "speed": "a moving person kept at a protective separation distance by its speed (control.separation)",
@@ -121,8 +141,9 @@ class WholeBodyControllers:
 
     def __init__(self, body, dt: float, poi: PoIConfig | None = None, pid: PIDConfig | None = None,
                  model: "str | Field" = "tiago-self", links_model: "str | Field" = "tiago-self-links",
-                 start: np.ndarray | None = None):
+                 start: np.ndarray | None = None, shaping: CommandShaping | None = None):
         self.body, self.dt, self.poi, self.pid = body, dt, poi or PoIConfig(), pid
+        self.shaping = shaping or CommandShaping()
         self.models = {"redsdf": model, "perlink": links_model}
         self.start = body.default_q if start is None else np.asarray(start)  # (body dof,) where spheres are fitted
         chain = body.chain.restricted(list(body.link_names), JOINTS)
@@ -146,8 +167,12 @@ class WholeBodyControllers:
         if "margin" in options:
             obstacles = [replace(o, conservative=True) for o in obstacles]
         kinematics = PointKinematics(self.body.chain, JOINTS, {**self.hand_points, **groups})
+        shaping = self.shaping
+        if repulsion is not None:
+            repulsion = replace(repulsion, profile=shaping.profile)
         return Controller(kinematics, {side: f"{side}_hand" for side in HANDS}, obstacles, self.lower, self.upper,
-                          self.max_speed, repulsion=repulsion, pid=self.pid, dt=self.dt)
+                          self.max_speed, repulsion=repulsion, pid=self.pid, dt=self.dt, combine=shaping.combine,
+                          max_acceleration=shaping.max_acceleration, max_jerk=shaping.max_jerk)
 
     def _obstacles_for(self, distance: str) -> tuple[dict, list[Obstacle]]:
         if distance not in self._obstacles:

@@ -14,7 +14,8 @@ import numpy as np
 
 from redsdf.control.smoothness import Smoothness
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
-from redsdf.experiments.methods import TABLE_METHODS, PoIConfig, WholeBodyControllers, parse_method, resolved_methods
+from redsdf.experiments.methods import (TABLE_METHODS, CommandShaping, PoIConfig, WholeBodyControllers, parse_method,
+                                       resolved_methods)
 from redsdf.experiments.runner import (collision_counts, collision_rows, contact_record, control_metrics,
                                       control_rows, exempt_pairs, identity, markdown_table, mean_ci, plus_minus, run_episodes,
                                       step_times)
@@ -32,8 +33,14 @@ class WholeBodyExperimentConfig:
     model: str = "tiago-self"  # the self-collision model of the redsdf methods: one network d(x, q)
     links_model: str = "tiago-self-links"  # the per-link self-collision model of the perlink methods
     threads: int = 1  # torch threads per worker; timings are reported for this many
+    combine: str = "mean"  # a point's pushes over its obstacles: eq. 7's mean, "active" (the mean over those within
+    # kappa) or "faded" (weights fading out towards kappa: no jump); Controller
+    profile: str = "linear"  # eq. 6's push over distance, or "smooth" (continuous slope at kappa)
+    max_acceleration: float | None = None  # rad/s^2 (m/s^2 for the torso) per joint, None: unbounded (the paper)
+    max_jerk: float | None = None  # rad/s^3 per joint
 
     def __post_init__(self) -> None:
+        CommandShaping(self.combine, self.profile, self.max_acceleration, self.max_jerk)  # checks them
         if self.episodes < 1:
             raise ValueError(f"need at least one episode, got {self.episodes}")
         for method in self.methods:
@@ -53,8 +60,9 @@ def _scene(setup: str) -> tuple[WholeBodyEnv, WholeBodyControllers]:
     env = WholeBodyEnv(WholeBodyTaskConfig(**values["task"]))
     if sorted(map(list, env.robot.exempt)) != values["exempt_pairs"]:
         raise RuntimeError("this simulation exempts other link pairs than the run's set-up lists")
+    shaping = CommandShaping(values["combine"], values["profile"], values["max_acceleration"], values["max_jerk"])
     return env, WholeBodyControllers(env.body, env.config.dt, PoIConfig(**values["poi"]), model=values["model"],
-                                     links_model=values["links_model"], start=env.start_body_q)
+                                     links_model=values["links_model"], start=env.start_body_q, shaping=shaping)
 
 
 @lru_cache(maxsize=16)
@@ -67,7 +75,8 @@ def _setup(config: WholeBodyExperimentConfig) -> str:
     the link pairs whose contacts do not count, the threads and the code's version; not the methods or the number
     of episodes, so that a run can grow."""
     values = config.to_dict()
-    kept = {k: values[k] for k in ("task", "poi", "model", "links_model", "threads")}
+    kept = {k: values[k] for k in ("task", "poi", "model", "links_model", "threads", "combine", "profile",
+                                   "max_acceleration", "max_jerk")}
     models = {role: name if isinstance(name, str) else "" for role, name in
               (("model", config.model), ("links_model", config.links_model))}
     return json.dumps({**kept, "exempt_pairs": exempt_pairs(WholeBodyEnv, config.task), "identity": identity(models)},
