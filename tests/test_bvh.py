@@ -315,4 +315,12 @@ def test_clips_command_end_to_end(tmp_path):
     assert main(["clips", "--bvh", str(tmp_path / "bvh"), "--out", str(out), "--fps", "30"]) == 0
     clip = read_clip(out / "tiny.npz")
     assert clip.fps == 30.0 and clip.frames == resampled_frames(31, 60.0, 30.0) == 16
-    assert clip.body == "human" and len(clip.joint_names) == 36
+    assert clip.body == "human" and len(clip.joint_names) == 36 and clip.height_m is None
+    small = tmp_path / "small"
+    assert main(["clips", "--bvh", str(tmp_path / "bvh"), "--out", str(small), "--fps", "30", "--height", "1.6"]) == 0
+    shorter = read_clip(small / "tiny.npz")
+    assert shorter.height_m == pytest.approx(1.6, abs=1e-6)
+    assert np.allclose(shorter.q, clip.q, atol=1e-5), "the same angles"
+    travel = np.linalg.norm(np.diff(clip.root[:, :2, 3], axis=0), axis=1).sum()
+    assert np.linalg.norm(np.diff(shorter.root[:, :2, 3], axis=0), axis=1).sum() == pytest.approx(
+        travel * 1.6 / 1.787, rel=0.01), "the root's path scaled by the height ratio"

@@ -27,6 +27,9 @@ def test_clip_round_trip(tmp_path, short_clip):
     path = write_clip(clip, tmp_path / "one.npz")
     back = read_clip(path)
     assert back.joint_names == clip.joint_names and back.fps == clip.fps and back.body == "human"
+    assert back.height_m is None, "the default human's clip records no height"
+    sized = read_clip(write_clip(Clip(clip.fps, clip.joint_names, clip.q, clip.root, height_m=1.6), tmp_path / "s.npz"))
+    assert sized.height_m == 1.6
     assert np.array_equal(back.q, clip.q) and np.array_equal(back.root, clip.root)
     assert back.frame_at(0.0) == 0 and back.frame_at(1.0 / clip.fps + 1e-6) == 1
     assert back.frame_at(clip.duration + 0.5 / clip.fps) == 0  # loops

@@ -147,6 +147,25 @@ def test_a_clip_is_played_with_the_soles_on_the_floor(human):
         assert abs(soles) < 1e-3, f"{person.height:.2f} m: soles at {1e3 * soles:.1f} mm"
 
 
+def test_clips_made_for_a_height_keep_it_and_stand_on_the_floor(human, tmp_path):
+    """A clip generated for a 1.6 m person records its height and stands that person's soles on the floor; the
+    default human and a 1.95 m person play it with theirs on the floor too; a folder keeps one height."""
+    from redsdf.envs.person import played_by
+    from redsdf.motion.clip import read_clip
+    from redsdf.motion.pick_place import PickPlaceConfig, write_clips
+
+    small, tall = load_human(1.6), load_human(1.95)
+    config = PickPlaceConfig(duration_s=0.5)
+    clip = read_clip(write_clips(tmp_path, [0], config, progress=False, height=1.6)[0])
+    assert clip.height_m == pytest.approx(1.6, abs=1e-6) and played_by(clip, small) is clip
+    for person in (small, tall, human):
+        played = played_by(clip, person)
+        soles = min(p.vertices[:, 2].min() for p in person.posed(person.default_q).parts) + played.root[0, 2, 3]
+        assert abs(soles) < 1e-3, f"{person.height:.2f} m: soles at {1e3 * soles:.1f} mm"
+    with pytest.raises(InputError, match="made for a person"):
+        write_clips(tmp_path, [0, 1], config, progress=False)  # the default human's, into the 1.6 m folder
+
+
 # --- the fitter ------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("height", [1.6, 1.95])
@@ -198,3 +217,15 @@ def test_the_fit_keeps_up_with_a_hand_at_5_m_per_s(human):
     original = KeypointFitter(human, COCO, "coco17", KeypointFitConfig.original())
     lagging = original.track(keypoints)
     assert np.linalg.norm(original.landmark_positions(lagging.q, lagging.root) - truth, axis=2).max() > 0.05
+
+
+def test_the_shared_workspace_makes_its_clips_for_the_persons_height(tmp_path):
+    from redsdf.envs.hri import SharedWorkspaceConfig
+    from redsdf.experiments.hri import HriExperimentConfig, prepare_clips
+    from redsdf.motion.clip import read_clips
+
+    config = HriExperimentConfig(episodes=1, task=SharedWorkspaceConfig(episode_s=0.5, human_height=1.6))
+    clips = prepare_clips(config, tmp_path, workers=1, progress=False)
+    assert clips["generated"].endswith("clips-1.600m")
+    [(_, clip)] = read_clips(clips["generated"])
+    assert clip.height_m == pytest.approx(1.6, abs=1e-6)

@@ -177,7 +177,7 @@ def cmd_clips(args) -> None:
 
         joint_map = read_joint_map(args.joint_map) if args.joint_map else None
         config = RetargetConfig(fps=args.fps, place=args.place)
-        for path, report in import_bvh_files(args.bvh, args.out, config, joint_map):
+        for path, report in import_bvh_files(args.bvh, args.out, config, joint_map, height=args.height):
             errors = sorted(report.bone_error_deg.items(), key=lambda item: -item[1][0])
             print(f"{path}: {report.frames} frames at {config.fps:g} Hz, {report.joint_map} names, scale "
                   f"{report.scale:.4g} m per unit; bone direction error mean {errors[0][1][0]:.1f} deg at worst "
@@ -190,6 +190,8 @@ def cmd_clips(args) -> None:
 
         if not args.smpl:
             raise RedsdfError("--amass needs --smpl MODEL_DIR (the SMPL body the clips pose)")
+        if args.height is not None:
+            raise RedsdfError("--height does not apply to --amass: the clips pose your SMPL body at its own shape")
         body = SmplBody(SmplSpec(args.smpl, pose_range=math.pi))
         files = sorted(Path(args.amass).glob("*.npz"))
         if not files:
@@ -204,7 +206,7 @@ def cmd_clips(args) -> None:
         raise RedsdfError(f"--count must be at least 1, got {args.count}")
     paths = write_clips(args.out, list(range(args.seed, args.seed + args.count)),
                         motion_config(args.motion, args.seconds), workers=args.workers or os.cpu_count() or 1,
-                        progress=not args.quiet, motion=args.motion)
+                        progress=not args.quiet, motion=args.motion, height=args.height)
     print(f"wrote {len(paths)} {args.motion} clips to {args.out}")
 
 
@@ -642,6 +644,9 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--place", choices=PLACES, default=RetargetConfig.place,
                     help="with --bvh: where the person is: as recorded; in place (the pelvis kept over the origin); "
                     "across the table facing the robot, in place; or walking along the table's far side")
+    cl.add_argument("--height", type=float, help="the person's height in metres, generated and BVH clips alike: "
+                    "the default human scaled, its motion made for that body and the height kept in each clip "
+                    "(default: the default human's own 1.787 m)")
     cl.add_argument("--quiet", action="store_true", help="no progress bar")
     cl.set_defaults(run=cmd_clips)
 

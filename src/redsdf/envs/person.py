@@ -5,6 +5,7 @@ moved into whom."""
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -14,16 +15,26 @@ from redsdf.motion.clip import Clip
 
 
 def played_by(clip: Clip, human: ArticulatedBody) -> Clip:
-    """A clip of the default human as ``human`` plays it: the same joint angles, the root's height above the
-    floor scaled with the body's (its ``sole_depth`` against the default human's), so that its soles stay on the
-    floor. The clip itself unchanged for the default human."""
-    from redsdf.motion.pick_place import PELVIS_HEIGHT
+    """A clip as ``human`` plays it: the same joint angles, the root's height above the floor scaled from the
+    person the clip was made for (``Clip.height_m``; None: the default human) to ``human``, so that its soles stay
+    on the floor. The clip itself where it was made for this body."""
+    from redsdf.motion.pick_place import made_for, root_height
 
-    if getattr(human, "size", (1.0, {})) == (1.0, {}):  # the default human (or a body with no size, SMPL's)
+    made, wanted = clip.height_m, made_for(human)
+    if (made is None and wanted is None) or (made is not None and wanted is not None and abs(made - wanted) < 1e-4):
         return clip
     root = clip.root.copy()
-    root[:, 2, 3] *= human.sole_depth / PELVIS_HEIGHT
-    return Clip(clip.fps, clip.joint_names, clip.q, root, body=clip.body)
+    root[:, 2, 3] *= root_height(human) / _root_height_of(clip.height_m)
+    return Clip(clip.fps, clip.joint_names, clip.q, root, body=clip.body, height_m=made_for(human))
+
+
+@lru_cache(maxsize=8)
+def _root_height_of(height: float | None) -> float:
+    """Metres above the floor at which the root of the default human scaled to ``height`` stands."""
+    from redsdf.geometry.articulated import load_human
+    from redsdf.motion.pick_place import root_height
+
+    return root_height(load_human(height))
 
 
 class ReplayedPerson:

@@ -317,15 +317,18 @@ class _Events:
 
 def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress: bool) -> dict:
     """Where the episodes' clips come from: the user's files (``config.clips``, {"files": [...]}), or one
-    generated per episode seed in out/clips ({"generated": folder}; made once, kept)."""
+    generated per episode seed in out/clips ({"generated": folder}; made once, kept), made for the person's
+    height (``SharedWorkspaceConfig.human_height``: out/clips-1.600m for 1.6 m)."""
     if config.clips:
         return {"files": [str((Path(config.clips) / f"{name}.npz").resolve()) for name, _ in read_clips(config.clips)]}
     from redsdf.motion.pick_place import motion_config, write_clips
 
     seeds = list(range(config.seed, config.seed + config.episodes))
-    folder = out / ("clips" if config.motion == "pick-place" else f"clips-{config.motion}")
+    height = config.task.human_height
+    folder = out / ("clips" + ("" if config.motion == "pick-place" else f"-{config.motion}") +
+                    ("" if height is None else f"-{height:.3f}m"))
     write_clips(folder, seeds, motion_config(config.motion, config.task.episode_s + 2.0), workers=workers,
-                progress=progress, motion=config.motion)
+                progress=progress, motion=config.motion, height=height)
     generated = {"generated": str(folder.resolve())}
     return generated if config.motion == "pick-place" else {**generated, "motion": config.motion}
 

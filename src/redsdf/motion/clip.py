@@ -35,13 +35,15 @@ LIMIT_TOLERANCE = 1e-6  # radians or metres past a limit that still count as on 
 @dataclass
 class Clip:
     """One motion: ``q`` (T, J) joint values in ``joint_names`` order and ``root`` (T, 4, 4) world poses of the
-    body's base frame, at ``fps`` frames per second."""
+    body's base frame, at ``fps`` frames per second; ``height_m``, the height of the person it was made for (the
+    default human scaled, ``geometry.articulated.load_human``), None for the body's own."""
 
     fps: float
     joint_names: tuple[str, ...]
     q: np.ndarray
     root: np.ndarray
     body: str = "human"
+    height_m: float | None = None
 
     def __post_init__(self) -> None:
         self.joint_names = tuple(str(n) for n in self.joint_names)
@@ -57,6 +59,8 @@ class Clip:
             raise InputError(f"clip root must be ({frames}, 4, 4), one pose per frame; got {self.root.shape}")
         if not (np.isfinite(self.q).all() and np.isfinite(self.root).all()):
             raise InputError("clip q or root holds NaN or infinite values")
+        if self.height_m is not None and not (np.isfinite(self.height_m) and self.height_m > 0):
+            raise InputError(f"a clip's person height must be positive metres, got {self.height_m}")
 
     @property
     def frames(self) -> int:
@@ -133,7 +137,7 @@ def clamp_to_limits(clip: Clip, limits: np.ndarray, name: str = "") -> tuple[Cli
                       {clip.joint_names[k]: round(float(excess[:, k].max()), 6) for k in moved})
     warnings.warn(ClipClampedWarning(f"clip{' ' + repr(name) if name else ''}: {clamped}"), stacklevel=2)
     q = np.clip(q, limits[:, 0], limits[:, 1])  # stored as float32: within the tolerance of the limit
-    return Clip(clip.fps, clip.joint_names, q, clip.root, clip.body), clamped
+    return Clip(clip.fps, clip.joint_names, q, clip.root, clip.body, clip.height_m), clamped
 
 
 def write_clip(clip: Clip, path: str | os.PathLike) -> Path:
@@ -145,7 +149,8 @@ def write_clip(clip: Clip, path: str | os.PathLike) -> Path:
         with open(tmp, "wb") as handle:
             np.savez_compressed(handle, format=np.array(FORMAT), version=np.array(VERSION),
                                 fps=np.array(float(clip.fps)), joint_names=np.array(clip.joint_names),
-                                q=clip.q, root=clip.root, body=np.array(clip.body))
+                                q=clip.q, root=clip.root, body=np.array(clip.body),
+                                **({} if clip.height_m is None else {"height_m": np.array(float(clip.height_m))}))
     return path
 
 
@@ -166,8 +171,9 @@ def read_clip(path: str | os.PathLike) -> Clip:
     missing = [k for k in ("fps", "joint_names", "q", "root") if k not in values]
     if missing:
         raise InputError(f"clip {path} lacks {', '.join(missing)}")
+    height = float(values["height_m"]) if "height_m" in values else None  # clips before it: the body's own
     return Clip(float(values["fps"]), tuple(values["joint_names"].tolist()), values["q"], values["root"],
-                str(values.get("body", "human")))
+                str(values.get("body", "human")), height)
 
 
 def read_clips(folder: str | os.PathLike) -> list[tuple[str, Clip]]:

@@ -20,10 +20,22 @@ import numpy as np
 import torch
 
 from redsdf.errors import InputError
-from redsdf.geometry.articulated import ArticulatedBody, load_articulated
+from redsdf.geometry.articulated import ArticulatedBody, load_articulated, load_human
 from redsdf.motion.clip import Clip
 
 PELVIS_HEIGHT = 1.056  # metres: the default human's soles lie this far below its pelvis (its root) at rest
+
+
+def made_for(body: ArticulatedBody) -> float | None:
+    """The height a clip of ``body`` records (``Clip.height_m``): None for the default human (or a body that has
+    no size, SMPL's), else the body's height in metres."""
+    return None if getattr(body, "size", (1.0, {})) == (1.0, {}) else float(body.height)
+
+
+def root_height(body: ArticulatedBody) -> float:
+    """Metres above the floor at which ``body``'s root stands, its soles on the floor: ``PELVIS_HEIGHT`` for the
+    default human, the body's own ``sole_depth`` for another size."""
+    return PELVIS_HEIGHT if made_for(body) is None else float(body.sole_depth)
 GRASP_POINT = np.array([0.018, -0.07, 0.0])  # metres, hand link frame: the middle of the palm and fingers
 EYES = np.array([0.06, 0.12, 0.0])  # metres, head link frame (the URDF's y-up frame: y is up, x forward)
 LOOK = np.array([1.0, 0.0, 0.0])  # the head's forward axis in its link frame
@@ -105,6 +117,7 @@ class PickPlaceGenerator:
         self._hand_links = {side: chain.link_index[f"{side}_hand"] for side in ("left", "right")}
         self._head_link = chain.link_index["middle_head"]
         self._to_root = np.linalg.inv(self.body.base)  # body frame (z-up) -> the chain's root frame (y-up)
+        self._root_z = root_height(self.body)  # metres above the floor
 
     # --- one clip ------------------------------------------------------------------------------------------------
 
@@ -139,7 +152,8 @@ class PickPlaceGenerator:
         else:
             raise RuntimeError(f"could not make a {c.duration_s} s pick-and-place clip for seed {seed}")
         q = np.concatenate(frames)[:target_frames]
-        return Clip(c.fps, self.body.joint_names, q, np.concatenate(roots)[:target_frames], body="human")
+        return Clip(c.fps, self.body.joint_names, q, np.concatenate(roots)[:target_frames], body="human",
+                    height_m=made_for(self.body))
 
     def _side_step(self, rng: np.random.Generator, root: np.ndarray) -> np.ndarray:
         """Root poses (F, 4, 4) of a side step along the table (world y) by a minimum-jerk profile, the body
@@ -162,7 +176,7 @@ class PickPlaceGenerator:
         sign = 1.0 if side == "left" else -1.0
         edge = root[0, 3] - (c.table_centre[0] + c.table_half_extents[0])
         local = np.array([edge + rng.uniform(0.35, 0.6), sign * rng.uniform(-0.1, 0.35),
-                          c.table_top - PELVIS_HEIGHT + rng.uniform(0.15, 0.40), 1.0])
+                          c.table_top - self._root_z + rng.uniform(0.15, 0.40), 1.0])
         goal = self.reach(start, side, (root @ local)[:3], root, preferred)
         if goal is None or self.body.in_collision(goal):
             return None
@@ -192,7 +206,7 @@ class PickPlaceGenerator:
         yaw = np.pi + rng.uniform(-c.turn, c.turn)
         pose = np.eye(4)
         pose[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
-        pose[:3, 3] = (x, y, PELVIS_HEIGHT)
+        pose[:3, 3] = (x, y, self._root_z)
         return pose
 
     def preferred_pose(self, rng: np.random.Generator) -> np.ndarray:
@@ -254,7 +268,7 @@ class PickPlaceGenerator:
         for _ in range(100):
             sign = rng.choice([-1.0, 1.0]) if side is None else (1.0 if side == "left" else -1.0)
             local = np.array([edge + rng.uniform(*c.reach_depth), sign * rng.uniform(*c.reach_side),
-                              c.table_top - PELVIS_HEIGHT + rng.uniform(*c.object_height), 1.0])
+                              c.table_top - self._root_z + rng.uniform(*c.object_height), 1.0])
             point = (root @ local)[:3]
             on_table = np.all(np.abs(point[:2] - centre[:2]) <= half[:2] - 0.05)
             if on_table and (away_from is None or np.linalg.norm(point[:2] - away_from[:2]) > 0.15):
@@ -358,15 +372,15 @@ def minimum_jerk(a: np.ndarray, b: np.ndarray, duration: float, fps: float) -> n
 _GENERATORS: dict[str, PickPlaceGenerator] = {}  # per worker process, by config
 
 
-def _generated(config: dict, seed: int, path: str) -> str:
-    """Make and write the clip of ``seed`` (a worker task)."""
+def _generated(config: dict, seed: int, path: str, height: float | None = None) -> str:
+    """Make and write the clip of ``seed`` for a person ``height`` metres tall (a worker task)."""
     import json
 
     from redsdf.motion.clip import write_clip
 
-    key = json.dumps(config, sort_keys=True)
+    key = json.dumps([config, height], sort_keys=True)
     if key not in _GENERATORS:
-        _GENERATORS[key] = PickPlaceGenerator(PickPlaceConfig(**config))
+        _GENERATORS[key] = PickPlaceGenerator(PickPlaceConfig(**config), load_human(height))
     write_clip(_GENERATORS[key].clip(seed), path)
     return path
 
@@ -378,10 +392,24 @@ def clip_file(folder, seed: int, motion: str = "pick-place"):
     return Path(folder) / f"{motion}-{seed:07d}.npz"
 
 
+def _check_heights(paths: list, height: float | None) -> None:
+    """InputError if a clip already in the folder was made for another person's height than ``height``."""
+    from redsdf.motion.clip import read_clip
+
+    wanted = None if height is None else made_for(load_human(height))
+    for path in paths[:1] + paths[-1:]:  # one folder, one height: its first and last clip tell
+        held = read_clip(path).height_m
+        if (held is None) != (wanted is None) or (held is not None and abs(held - wanted) > 1e-4):
+            raise InputError(f"{path} was made for a person {held or 1.787} m tall, not {wanted or 1.787} m; "
+                             "use another folder")
+
+
 def write_clips(folder, seeds: list[int], config: PickPlaceConfig | None = None, workers: int = 1,
-                progress: bool = True, motion: str = "pick-place") -> list:
-    """Clips of ``seeds`` in ``folder`` (``clip_file``), made by ``config`` (default: ``motion_config(motion)``);
-    clips already there are kept, so a run resumes. Returns their paths in seed order."""
+                progress: bool = True, motion: str = "pick-place", height: float | None = None) -> list:
+    """Clips of ``seeds`` in ``folder`` (``clip_file``), made by ``config`` (default: ``motion_config(motion)``)
+    for a person ``height`` metres tall (the default human scaled; None: its own 1.787 m); clips already there
+    are kept, so a run resumes, and InputError if they were made for another height. Returns their paths in seed
+    order."""
     import sys
     from dataclasses import asdict
     from pathlib import Path
@@ -393,7 +421,8 @@ def write_clips(folder, seeds: list[int], config: PickPlaceConfig | None = None,
     Path(folder).mkdir(parents=True, exist_ok=True)
     values = asdict(config or motion_config(motion))
     paths = [clip_file(folder, s, motion) for s in seeds]
-    pending = [(values, s, str(p)) for s, p in zip(seeds, paths) if not p.is_file()]
+    _check_heights([p for p in paths if p.is_file()], height)
+    pending = [(values, s, str(p), height) for s, p in zip(seeds, paths) if not p.is_file()]
     bar = tqdm(total=len(paths), initial=len(paths) - len(pending), desc="clips", unit="clip", disable=not progress,
                file=sys.stderr, dynamic_ncols=True)
     for _ in map_unordered(_generated, pending, workers=workers):

@@ -32,10 +32,10 @@ import numpy as np
 import torch
 
 from redsdf.errors import InputError
-from redsdf.geometry.articulated import ArticulatedBody, load_articulated
+from redsdf.geometry.articulated import ArticulatedBody, load_articulated, load_human
 from redsdf.motion.bvh import SIDES, Recording, read_bvh, resolve_roles
 from redsdf.motion.clip import Clip
-from redsdf.motion.pick_place import PickPlaceConfig
+from redsdf.motion.pick_place import PickPlaceConfig, made_for
 from redsdf.motion.segments import SegmentSolver
 
 log = logging.getLogger(__name__)
@@ -93,9 +93,11 @@ def import_bvh(path: str | os.PathLike, config: RetargetConfig | None = None, jo
 
 
 def import_bvh_files(source: str | os.PathLike, out: str | os.PathLike, config: RetargetConfig | None = None,
-                     joint_map: dict[str, str] | None = None) -> list[tuple[Path, RetargetReport]]:
-    """Every BVH file ``source`` names (a file, or a folder's ``*.bvh``) as a clip ``out``/<its name>.npz, and
-    the reports with the config in ``out``/bvh-import.json. Returns (clip path, report) per file."""
+                     joint_map: dict[str, str] | None = None,
+                     height: float | None = None) -> list[tuple[Path, RetargetReport]]:
+    """Every BVH file ``source`` names (a file, or a folder's ``*.bvh``) as a clip ``out``/<its name>.npz of the
+    default human scaled to ``height`` metres (None: its own 1.787 m), and the reports with the config in
+    ``out``/bvh-import.json. Returns (clip path, report) per file."""
     from dataclasses import asdict
 
     from redsdf.atomic import write_text
@@ -106,7 +108,7 @@ def import_bvh_files(source: str | os.PathLike, out: str | os.PathLike, config: 
     files = sorted(source.glob("*.bvh")) + sorted(source.glob("*.BVH")) if source.is_dir() else [source]
     if not files:
         raise InputError(f"no BVH files (*.bvh) in {source}")
-    body = load_articulated("human")
+    body = load_human(height)
     done = []
     for file in files:
         clip, report = import_bvh(file, config, joint_map, body)
@@ -150,7 +152,7 @@ def retarget(recording: Recording, config: RetargetConfig | None = None, joint_m
     root = _root(body, pelvis, position, roles, scale)
     root = place(root, config)
     errors = bone_errors(body, q, pelvis, solver.directions(rotation, position), solver.vectors)
-    clip = Clip(config.fps, body.joint_names, q, root, body="human")
+    clip = Clip(config.fps, body.joint_names, q, root, body="human", height_m=made_for(body))
     report = RetargetReport(map_name, float(scale), float(recording.fps), clip.frames,
                             "rest pose" if rest_stands else f"frame {reference}", errors, clamped)
     if clamped:
