@@ -229,3 +229,24 @@ def test_the_shared_workspace_makes_its_clips_for_the_persons_height(tmp_path):
     assert clips["generated"].endswith("clips-1.600m")
     [(_, clip)] = read_clips(clips["generated"])
     assert clip.height_m == pytest.approx(1.6, abs=1e-6)
+
+
+def test_a_handover_motion_made_for_a_smaller_person_offers_its_hand_scaled():
+    """The same seed's handover for the default human and for a 1.6 m person: the smaller one stands on its own
+    soles and offers its hand at the default's offset from the pelvis scaled with it (each within the reach's
+    1 cm tolerance), and its clip records its height."""
+    from redsdf.motion.handover import HandoverMotion, HandoverMotionConfig
+    from redsdf.motion.pick_place import PickPlaceConfig, PickPlaceGenerator, root_height
+
+    config = HandoverMotionConfig(duration_s=3.0)
+    offered = {}
+    for height in (None, 1.6):
+        generator = PickPlaceGenerator(PickPlaceConfig(fps=config.fps), load_human(height))
+        clip = HandoverMotion(config, generator).clip(3)
+        root = clip.root[-1].astype(np.float64)
+        assert root[2, 3] == pytest.approx(root_height(generator.body), abs=1e-6)
+        assert clip.height_m == (None if height is None else pytest.approx(height, abs=1e-6))
+        hand = generator._hand(clip.q[-1].astype(np.float64), "right", root)
+        offered[height] = (np.linalg.inv(root) @ np.append(hand, 1.0))[:3]
+    scale = load_human(1.6).size[0]
+    assert_close(offered[1.6], scale * offered[None], 0.02, "the offered hand, from the pelvis")

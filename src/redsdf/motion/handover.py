@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from redsdf.motion.clip import Clip
-from redsdf.motion.pick_place import PELVIS_HEIGHT, PickPlaceConfig, PickPlaceGenerator, minimum_jerk
+from redsdf.motion.pick_place import PickPlaceConfig, PickPlaceGenerator, made_for, minimum_jerk, root_height
 
 
 @dataclass
@@ -29,7 +29,8 @@ class HandoverMotionConfig:
     wait_s: tuple[float, float] = (0.8, 1.6)  # standing before the hand comes up
     offer_forward: tuple[float, float] = (0.36, 0.44)  # the hand's grasp point ahead of the pelvis
     offer_side: tuple[float, float] = (-0.20, -0.12)  # to the side (negative: the right hand's side)
-    offer_height: tuple[float, float] = (-0.02, 0.08)  # above the pelvis (it is 1.056 m above the floor)
+    offer_height: tuple[float, float] = (-0.02, 0.08)  # above the pelvis (it is 1.056 m above the floor); the
+    # offsets from the pelvis are the default human's, scaled with a person of another size
     reach_s: tuple[float, float] = (1.0, 1.4)  # how long the hand takes to come up
 
     def __post_init__(self) -> None:
@@ -38,7 +39,8 @@ class HandoverMotionConfig:
 
 
 class HandoverMotion:
-    """``clip(seed)``: a person offering the right hand, a pure function of the seed."""
+    """``clip(seed)``: a person offering the right hand, a pure function of the seed; the person is the
+    generator's body (the default human, or it scaled: ``PickPlaceGenerator(config, load_human(height))``)."""
 
     def __init__(self, config: HandoverMotionConfig | None = None, generator: PickPlaceGenerator | None = None):
         self.config = config or HandoverMotionConfig()
@@ -50,11 +52,13 @@ class HandoverMotion:
         root = np.eye(4)
         yaw = np.pi + rng.uniform(-c.turn, c.turn)
         root[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        body = self.generator.body
         root[:3, 3] = (c.stand[0] + rng.uniform(-c.stand_jitter, c.stand_jitter),
-                       c.stand[1] + rng.uniform(-c.stand_jitter, c.stand_jitter), PELVIS_HEIGHT)
+                       c.stand[1] + rng.uniform(-c.stand_jitter, c.stand_jitter), root_height(body))
         rest = self.generator.preferred_pose(rng)
-        offer = root @ np.array([rng.uniform(*c.offer_forward), rng.uniform(*c.offer_side),
-                                 rng.uniform(*c.offer_height), 1.0])
+        scale = 1.0 if made_for(body) is None else body.size[0]
+        offer = root @ np.array([scale * rng.uniform(*c.offer_forward), scale * rng.uniform(*c.offer_side),
+                                 scale * rng.uniform(*c.offer_height), 1.0])
         offered = self.generator.reach(rest, "right", offer[:3], root, rest)
         if offered is None:
             raise RuntimeError(f"the person of seed {seed} cannot reach the offering point {offer[:3]}")
@@ -63,5 +67,5 @@ class HandoverMotion:
         frames = np.concatenate([np.repeat(rest[None], wait, axis=0),
                                  minimum_jerk(rest, offered, rng.uniform(*c.reach_s), c.fps)[1:]])
         frames = np.concatenate([frames, np.repeat(offered[None], max(0, total - len(frames)), axis=0)])[:total]
-        body = self.generator.body
-        return Clip(c.fps, body.joint_names, frames, np.repeat(root[None], len(frames), axis=0), body="human")
+        return Clip(c.fps, body.joint_names, frames, np.repeat(root[None], len(frames), axis=0), body="human",
+                    height_m=made_for(body))

@@ -118,6 +118,10 @@ class PickPlaceGenerator:
         self._head_link = chain.link_index["middle_head"]
         self._to_root = np.linalg.inv(self.body.base)  # body frame (z-up) -> the chain's root frame (y-up)
         self._root_z = root_height(self.body)  # metres above the floor
+        ratio = getattr(self.body, "link_ratio", {})  # a scaled body's links: their fixed points scale with them
+        self._local = {side: np.stack([GRASP_POINT * ratio.get(f"{side}_hand", 1.0)] +
+                                      [p * ratio.get("middle_head", 1.0) for p in (EYES, EYES + LOOK)])
+                       for side in ("left", "right")}
 
     # --- one clip ------------------------------------------------------------------------------------------------
 
@@ -297,7 +301,7 @@ class PickPlaceGenerator:
         """Root-frame positions (3, 3) and Jacobians (3, 3, dof) of the hand's grasp point, the eyes and a point
         one metre ahead of them, at q (dof,)."""
         links = np.array([self._hand_links[side], self._head_link, self._head_link])
-        local = torch.tensor(np.stack([GRASP_POINT, EYES, EYES + LOOK]), dtype=torch.float64)
+        local = torch.tensor(self._local[side], dtype=torch.float64)
         positions, jacobians = self.body.chain.point_jacobian(torch.from_numpy(q[None]), links, local)
         return positions.numpy(), jacobians.numpy()
 

@@ -3,6 +3,10 @@ episode's numbers."""
 
 from __future__ import annotations
 
+import json
+from dataclasses import asdict
+from functools import lru_cache
+
 import numpy as np
 
 from redsdf.envs.hri import HAND
@@ -128,11 +132,22 @@ def run_handover(config: HandoverExperimentConfig, seed: int, scene: HandoverSce
             "clip_clamped": clamped.values, "trace": trace}
 
 
+@lru_cache(maxsize=4)
+def _motion(settings: str, height: float | None) -> HandoverMotion:
+    """The handover motion of ``settings`` (a HandoverMotionConfig as JSON) for a person ``height`` metres tall."""
+    from redsdf.geometry.articulated import load_human
+    from redsdf.motion.handover import HandoverMotionConfig
+    from redsdf.motion.pick_place import PickPlaceConfig, PickPlaceGenerator
+
+    config = HandoverMotionConfig(**json.loads(settings))
+    return HandoverMotion(config, PickPlaceGenerator(PickPlaceConfig(fps=config.fps), load_human(height)))
+
+
 def episode_clip(config: HandoverExperimentConfig, seed: int):
     """(name, clip) the person plays in the episode of ``seed``: a generated handover, or the user's clip number
     (seed - first seed) mod their count (``config.clips``)."""
-    if not config.clips:
-        return f"handover {seed}", HandoverMotion(config.motion).clip(seed)
+    if not config.clips:  # made for the person's size
+        return f"handover {seed}", _motion(json.dumps(asdict(config.motion)), config.task.human_height).clip(seed)
     from redsdf.motion.clip import read_clips
 
     clips = read_clips(config.clips)  # InputError for a folder without clips
