@@ -1,6 +1,6 @@
 """The contacts that ended an experiment's episodes, by method: which links touched, how deep, who moved.
 
-    python benchmarks/contacts_by_pair.py runs/wbc23 [runs/hri23 ...]
+    python benchmarks/contacts_by_pair.py runs/wbc23 [runs/hri23 ...] [--episodes N]
 
 Reads each run folder's episodes.jsonl (whole-body or shared-workspace) and prints a markdown table per folder:
 per method and pair of links (or link and the person or table), the number of episodes that ended in a contact
@@ -18,11 +18,16 @@ from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.experiments.runner import EPISODES_FILE, read_records
 
 
-def contact_table(folder: Path) -> str:
-    """The markdown table of the contacts in ``folder``'s episodes (see the module docstring)."""
+def contact_table(folder: Path, episodes_per_method: int | None = None) -> str:
+    """The markdown table of the contacts in ``folder``'s episodes (see the module docstring), of the first
+    ``episodes_per_method`` seeds only if given (the seeds a table was made of)."""
     rows: dict[tuple[str, str], list[dict]] = defaultdict(list)
     episodes: dict[str, int] = defaultdict(int)
-    for (method, _), record in sorted(read_records(folder / EPISODES_FILE).items()):
+    records = read_records(folder / EPISODES_FILE)
+    first = min(seed for _, seed in records)
+    for (method, seed), record in sorted(records.items()):
+        if episodes_per_method is not None and seed >= first + episodes_per_method:
+            continue
         episodes[method] += 1
         detail = record.get("collision_detail")
         if record["collision"] and detail:
@@ -42,8 +47,10 @@ def contact_table(folder: Path) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+", type=Path)
-    for folder in parser.parse_args().folders:
-        print(contact_table(folder))
+    parser.add_argument("--episodes", type=int, help="only the first N seeds of each folder (a table's)")
+    args = parser.parse_args()
+    for folder in args.folders:
+        print(contact_table(folder, args.episodes))
 
 
 if __name__ == "__main__":
