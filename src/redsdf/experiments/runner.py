@@ -9,11 +9,14 @@ import sys
 from dataclasses import asdict
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from redsdf.parallel import map_unordered
+
+if TYPE_CHECKING:
+    from redsdf.envs.bullet import ControlLoopConfig
 
 EPISODES_FILE = "episodes.jsonl"
 MOVING_TOWARDS = 0.05  # m/s: a robot point closing on what it touched faster than this moved into it; slower, or
@@ -107,7 +110,7 @@ def check_setup(out: Path, setup: str) -> None:
         write_text(path, json.dumps(wanted, indent=1))
 
 
-def exempt_pairs(env_type: type, task) -> list[list[str]]:
+def exempt_pairs(env_type: type, task: ControlLoopConfig) -> list[list[str]]:
     """The link pairs whose contacts a task's simulation (``env_type(task)``, its robot a ``BulletRobot``) does
     not count: one joint apart, rigidly joined or touching at the task's start; sorted, as a run's set-up lists
     them. Made once per task settings and process."""
