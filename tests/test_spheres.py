@@ -83,7 +83,8 @@ def test_thirty_fitted_spheres_cover_their_links_and_keep_apart_at_the_start(tia
 def test_overlapping_groups_are_shrunk_apart(tiago, start, fitted):
     from redsdf.model.spheres import SphereField
 
-    groups = {name: SphereField(tiago, g.sphere_links, g.centres.numpy(), g.radii.numpy()) for name, g in fitted.items()}
+    groups = {name: SphereField(tiago, g.sphere_links, g.centres.numpy(), g.radii.numpy())
+              for name, g in fitted.items()}
     groups["left"].radii += 0.3  # now they reach into the body
     shrunk = separate_at(groups, [("left", "body")], start)
     assert shrunk["left"] > 0 and shrunk["body"] > 0

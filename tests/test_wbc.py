@@ -249,7 +249,7 @@ def test_a_scripted_reach_succeeds_at_the_reach_time_its_trace_gives():
 
 
 def test_command_shaping_reaches_every_whole_body_controller():
-    """--combine, --profile and the rate bounds of issue 25 are the run's, for every method: each controller built
+    """--combine, --profile and the rate bounds are the run's, for every method: each controller built
     for the set-up carries them, and the shaped per-link controller still reaches the scripted targets."""
     from redsdf.experiments.wbc import _scene
 

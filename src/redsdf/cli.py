@@ -476,7 +476,8 @@ def cmd_track(args) -> None:
 
 
 def _add_command_shaping_options(parser: argparse.ArgumentParser, config_type: type) -> None:
-    """--combine, --profile, --max-acceleration, --max-jerk (issue 25), defaults from the experiment's config."""
+    """--combine, --profile, --max-acceleration, --max-jerk (``CommandShaping``), defaults from the experiment's
+    config."""
     from redsdf.control.apf import COMBINATIONS, PROFILES
 
     parser.add_argument("--combine", choices=COMBINATIONS, default=config_type.combine, help="a point's pushes over "

@@ -123,7 +123,7 @@ class ControlLoopConfig:
     collision: str = "visual"  # what collides in the simulation: the link meshes every distance model is built
     # from ("visual", convex pieces by V-HACD) or the URDF's collision meshes ("urdf"; PAL's, coarser)
     contact_depth: float = 0.0  # metres: overlaps deeper than this are contacts; 0, strict: any overlap in any
-    # physics sub-step (issue 23); CONTACT_DEPTH, 1 mm, the rule of the earlier tables
+    # physics sub-step; CONTACT_DEPTH, 1 mm, the rule of the earlier tables
     drive: str = "velocity"  # how the motors follow the command: pybullet's velocity control (the joints move at
     # the command, 1.00 of it), "position+velocity" (position targets with the velocity: 1.2 times it) or
     # "position" (position targets alone: 0.34 of it); measured by benchmarks/bench_tracking.py
@@ -261,7 +261,7 @@ class BulletRobot:
         touching = sorted({(a, b) for (body, a, b) in self._overlaps if body == self.robot})
         for a, b in touching:
             self._exempt(a, b)
-        self.reset(q, held)
+        self.detect()  # the pose's overlaps without the pairs just exempted
         return sorted(tuple(sorted((self.link_names[a], self.link_names[b]))) for a, b in touching)
 
     def reset(self, q: np.ndarray, held: dict[str, float] | None = None) -> None:

@@ -18,10 +18,9 @@ def played_by(clip: Clip, human: ArticulatedBody) -> Clip:
     """A clip as ``human`` plays it: the same joint angles, the root's height above the floor scaled from the
     person the clip was made for (``Clip.height_m``; None: the default human) to ``human``, so that its soles stay
     on the floor. The clip itself where it was made for this body."""
-    from redsdf.motion.pick_place import made_for, root_height
+    from redsdf.motion.pick_place import made_for, root_height, same_height
 
-    made, wanted = clip.height_m, made_for(human)
-    if (made is None and wanted is None) or (made is not None and wanted is not None and abs(made - wanted) < 1e-4):
+    if same_height(clip.height_m, made_for(human)):
         return clip
     root = clip.root.copy()
     root[:, 2, 3] *= root_height(human) / _root_height_of(clip.height_m)

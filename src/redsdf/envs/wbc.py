@@ -33,7 +33,7 @@ class WholeBodyTaskConfig(ControlLoopConfig):
     # has stayed under settle_speed for this long: the rest of the 30 s would repeat the same still state; 0: never
     settle_speed: float = 1e-3  # rad/s (m/s for the torso), the largest joint speed of a still robot
     drive: str = "velocity"  # the joints follow the command (ControlLoopConfig.drive); the whole-body tables
-    # before issue 23 were measured with "position" targets alone (the joints at 0.34 of the command)
+    # of commit b2f81d0 and before were measured with "position" targets alone (the joints at 0.34 of the command)
 
     def __post_init__(self) -> None:
         super().__post_init__()

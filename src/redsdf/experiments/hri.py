@@ -29,9 +29,9 @@ from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, Share
 from redsdf.experiments.methods import PERSON_LINKS, CommandShaping, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import CAUTIOUS_PERLINK, resolved_methods
-from redsdf.experiments.runner import (collision_counts, contact_kinds, contact_record, control_metrics,
-                                      control_rows, exempt_pairs, identity, markdown_table, mean_ci, plus_minus,
-                                      run_episodes, step_times)
+from redsdf.experiments.runner import (check_exempt_pairs, collision_counts, collision_rows, contact_kinds,
+                                      contact_record, control_metrics, control_rows, exempt_pairs, identity,
+                                      markdown_table, mean_ci, plus_minus, run_episodes, step_times)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -188,8 +188,7 @@ def _scene(setup: str) -> tuple[SharedWorkspaceEnv, SharedWorkspaceControllers]:
     values = json.loads(setup)
     torch.set_num_threads(values["threads"])
     env = SharedWorkspaceEnv(SharedWorkspaceConfig(**values["task"]))
-    if sorted(map(list, env.robot.exempt)) != values["exempt_pairs"]:
-        raise RuntimeError("this simulation exempts other link pairs than the run's set-up lists")
+    check_exempt_pairs(env, values["exempt_pairs"])
     shaping = CommandShaping(values["combine"], values["profile"], values["max_acceleration"], values["max_jerk"])
     return env, SharedWorkspaceControllers(env, PoIConfig(**values["poi"]), values["self_model"],
                                            values["human_model"], shaping=shaping,
@@ -383,8 +382,7 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
         return f"{s['collisions']}/{s['episodes']}" + (f" ({', '.join(parts)})" if parts else "")
 
     return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])), ("# collisions (any depth)", hits),
-                                    ("# of them deeper than 1 mm",
-                                     lambda s: f"{s.get('collisions_deep', '-')}/{s['episodes']}"),
+                                    collision_rows()[1],
                                     ("# contacts, robot moving towards the person",
                                      lambda s: str(s.get("human_contacts", {}).get("robot_moving", "-"))),
                                     ("# contacts, robot at rest or moving away",

@@ -36,7 +36,7 @@ from redsdf.model.field import Field
 DISTANCES = ("redsdf", "perlink", "spheres", "authorspheres", "exact")
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
 # Chosen by benchmarks/tune_wbc.py on 6 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
-# `choose_presets`, for velocity control, contacts at any depth and the fitted spheres (issue 23): "task" the most
+# `choose_presets`, for velocity control, contacts at any depth and the fitted spheres: "task" the most
 # successful setting, "cautious" the most successful of the fewest collisions among the settings that repel at
 # least as strongly; the table is docs/wbc_tuning.md. The exact distance takes the per-link field's presets (both
 # near-exact), the authors' spheres the fitted spheres'.
@@ -66,7 +66,7 @@ class PoIConfig:
 
 @dataclass(frozen=True)
 class CommandShaping:
-    """How a controller shapes its command (issue 25), the same for every method of a run: how a point's pushes
+    """How a controller shapes its command, the same for every method of a run: how a point's pushes
     combine (``Controller.combine``), the push's profile over distance (``RepulsionConfig.profile``) and per-joint
     bounds on the command's change, rad/s^2 and rad/s^3 (None: unbounded)."""
 

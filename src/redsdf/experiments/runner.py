@@ -121,9 +121,19 @@ def exempt_pairs(env_type: type, task: ControlLoopConfig) -> list[list[str]]:
 def _exempt_pairs(env_type: type, task_type: type, task: str) -> list[list[str]]:
     env = env_type(task_type(**json.loads(task)))
     try:
-        return sorted(map(list, env.robot.exempt))
+        return _listed(env)
     finally:
         env.close()
+
+
+def _listed(env) -> list[list[str]]:
+    return sorted(map(list, env.robot.exempt))
+
+
+def check_exempt_pairs(env, listed: list[list[str]]) -> None:
+    """RuntimeError if ``env``'s simulation exempts other link pairs than a run's set-up lists (``exempt_pairs``)."""
+    if _listed(env) != listed:
+        raise RuntimeError("this simulation exempts other link pairs than the run's set-up lists")
 
 
 def identity(models: dict[str, str]) -> dict:

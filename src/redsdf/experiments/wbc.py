@@ -16,9 +16,9 @@ from redsdf.control.smoothness import Smoothness
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import (TABLE_METHODS, CommandShaping, PoIConfig, WholeBodyControllers, parse_method,
                                        resolved_methods)
-from redsdf.experiments.runner import (collision_counts, collision_rows, contact_record, control_metrics,
-                                      control_rows, exempt_pairs, identity, markdown_table, mean_ci, plus_minus, run_episodes,
-                                      step_times)
+from redsdf.experiments.runner import (check_exempt_pairs, collision_counts, collision_rows, contact_record,
+                                      control_metrics, control_rows, exempt_pairs, identity, markdown_table, mean_ci,
+                                      plus_minus, run_episodes, step_times)
 
 
 @dataclass
@@ -58,8 +58,7 @@ def _scene(setup: str) -> tuple[WholeBodyEnv, WholeBodyControllers]:
     values = json.loads(setup)
     torch.set_num_threads(values["threads"])
     env = WholeBodyEnv(WholeBodyTaskConfig(**values["task"]))
-    if sorted(map(list, env.robot.exempt)) != values["exempt_pairs"]:
-        raise RuntimeError("this simulation exempts other link pairs than the run's set-up lists")
+    check_exempt_pairs(env, values["exempt_pairs"])
     shaping = CommandShaping(values["combine"], values["profile"], values["max_acceleration"], values["max_jerk"])
     return env, WholeBodyControllers(env.body, env.config.dt, PoIConfig(**values["poi"]), model=values["model"],
                                      links_model=values["links_model"], start=env.start_body_q, shaping=shaping)

@@ -24,6 +24,9 @@ from redsdf.geometry.articulated import ArticulatedBody, load_articulated, load_
 from redsdf.motion.clip import Clip
 
 PELVIS_HEIGHT = 1.056  # metres: the default human's soles lie this far below its pelvis (its root) at rest
+GRASP_POINT = np.array([0.018, -0.07, 0.0])  # metres, hand link frame: the middle of the palm and fingers
+EYES = np.array([0.06, 0.12, 0.0])  # metres, head link frame (the URDF's y-up frame: y is up, x forward)
+LOOK = np.array([1.0, 0.0, 0.0])  # the head's forward axis in its link frame
 
 
 def made_for(body: ArticulatedBody) -> float | None:
@@ -32,13 +35,15 @@ def made_for(body: ArticulatedBody) -> float | None:
     return None if getattr(body, "size", (1.0, {})) == (1.0, {}) else float(body.height)
 
 
+def same_height(a: float | None, b: float | None) -> bool:
+    """Whether two recorded heights (``Clip.height_m``, None: the default human) name the same person."""
+    return (a is None and b is None) or (a is not None and b is not None and abs(a - b) < 1e-4)
+
+
 def root_height(body: ArticulatedBody) -> float:
     """Metres above the floor at which ``body``'s root stands, its soles on the floor: ``PELVIS_HEIGHT`` for the
     default human, the body's own ``sole_depth`` for another size."""
     return PELVIS_HEIGHT if made_for(body) is None else float(body.sole_depth)
-GRASP_POINT = np.array([0.018, -0.07, 0.0])  # metres, hand link frame: the middle of the palm and fingers
-EYES = np.array([0.06, 0.12, 0.0])  # metres, head link frame (the URDF's y-up frame: y is up, x forward)
-LOOK = np.array([1.0, 0.0, 0.0])  # the head's forward axis in its link frame
 
 
 @dataclass
@@ -398,14 +403,14 @@ def clip_file(folder, seed: int, motion: str = "pick-place"):
 
 def _check_heights(paths: list, height: float | None) -> None:
     """InputError if a clip already in the folder was made for another person's height than ``height``."""
+    from redsdf.geometry.articulated import HUMAN_HEIGHT
     from redsdf.motion.clip import read_clip
 
-    wanted = None if height is None else made_for(load_human(height))
     for path in paths[:1] + paths[-1:]:  # one folder, one height: its first and last clip tell
         held = read_clip(path).height_m
-        if (held is None) != (wanted is None) or (held is not None and abs(held - wanted) > 1e-4):
-            raise InputError(f"{path} was made for a person {held or 1.787} m tall, not {wanted or 1.787} m; "
-                             "use another folder")
+        if not same_height(held, height):  # a clip made for ``height`` records that body's height, to 1e-9
+            raise InputError(f"{path} was made for a person {held or HUMAN_HEIGHT} m tall, not "
+                             f"{height or HUMAN_HEIGHT} m; use another folder")
 
 
 def write_clips(folder, seeds: list[int], config: PickPlaceConfig | None = None, workers: int = 1,
