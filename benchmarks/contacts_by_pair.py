@@ -4,8 +4,9 @@
 
 Reads each run folder's episodes.jsonl (whole-body or shared-workspace) and prints a markdown table per folder:
 per method and pair of links (or link and the person or table), the number of episodes that ended in a contact
-there, how many of those deeper than 1 mm (the earlier tables' rule), how many with the robot moving towards what
-it touched (faster than 5 cm/s along the contact normal, ``experiments.runner.MOVING_TOWARDS``) and the deepest.
+there, how many of those deeper than 1 mm when found, how many the 1 mm rule (the episode run on past shallower
+contacts) also ended in a contact (anywhere; "-" for records from before that was kept), how many with the robot
+moving towards what it touched (faster than 5 cm/s along the contact normal, ``experiments.runner.MOVING_TOWARDS``) and the deepest.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from redsdf.envs.bullet import CONTACT_DEPTH
-from redsdf.experiments.runner import EPISODES_FILE, read_records
+from redsdf.experiments.runner import EPISODES_FILE, LENIENT, read_records
 
 
 def contact_table(folder: Path, episodes_per_method: int | None = None) -> str:
@@ -31,15 +32,16 @@ def contact_table(folder: Path, episodes_per_method: int | None = None) -> str:
         episodes[method] += 1
         detail = record.get("collision_detail")
         if record["collision"] and detail:
-            rows[(method, " - ".join(detail["links"]))].append(detail)
+            rows[(method, " - ".join(detail["links"]))].append({**detail, "lenient": record.get(LENIENT)})
     lines = [f"{folder}: {sum(episodes.values())} episodes", "",
-             "| method | links | episodes | deeper than 1 mm | robot moving towards it | deepest (mm) |",
-             "|---|---|---:|---:|---:|---:|"]
+             "| method | links | episodes | deeper than 1 mm | 1 mm rule: a contact too | robot moving towards it | "
+             "deepest (mm) |", "|---|---|---:|---:|---:|---:|---:|"]
     for (method, links), found in sorted(rows.items()):
         deep = sum(d["depth_m"] > CONTACT_DEPTH for d in found)
         moving = sum(d.get("robot_moving", True) for d in found)
         deepest = 1000 * max(d["depth_m"] for d in found)
-        lines.append(f"| {method} (of {episodes[method]}) | {links} | {len(found)} | {deep} | {moving} | "
+        lenient = "-" if any(d["lenient"] is None for d in found) else str(sum(d["lenient"]["collision"] for d in found))
+        lines.append(f"| {method} (of {episodes[method]}) | {links} | {len(found)} | {deep} | {lenient} | {moving} | "
                      f"{deepest:.3f} |")
     return "\n".join(lines) + "\n"
 

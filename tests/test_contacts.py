@@ -65,3 +65,42 @@ def test_the_depth_rule_filters_the_same_record(env):
     deep = env.robot.contacts()  # the default: deeper than CONTACT_DEPTH
     assert {(c.link_a, c.link_b) for c in deep} == {(c.link_a, c.link_b) for c in every if c.depth > CONTACT_DEPTH}
     assert [c.depth for c in every] == sorted((c.depth for c in every), reverse=True)
+
+
+# Where perlink-cautious came to rest on seed 2 under the earlier collision shapes (commit 97647ca): the tool link of
+# the right arm in the fork of arm link 5, 15.5 mm from its mesh, where pybullet's V-HACD had made the link one
+# convex hull (standing 19 mm out of the mesh) and the simulation reported a contact
+FORK = np.array([0.0362, 1.081, -0.5474, 1.6409, 2.3039, 0.0206, -0.2135, 0.0151, 1.4724, 0.8005, 1.6407, 1.908,
+                 -0.4669, 0.2964, -0.3383])
+
+
+def test_the_collision_pieces_follow_the_meshes(env):
+    """Arm link 5's convex hull stands far out of its fork; its pieces stay within 1 mm of the mesh, and in FORK the
+    simulation finds the tool link where the meshes put it, 15.5 mm away (the exact mesh distance, less pybullet's
+    collision margins: 13.5 mm), not touching."""
+    from redsdf.envs.bullet import convex_pieces, surface_excess
+    from redsdf.geometry.bodies import Body
+    from redsdf.geometry.exact import ExactDistance
+
+    body = env.body
+    fork = body.links[body.link_names.index("arm_right_5_link")]
+    assert surface_excess(fork.parts, [fork.as_mesh().convex_hull]).max() > 0.015
+    assert surface_excess(fork.parts, convex_pieces(fork.parts)).max() < 0.001
+
+    robot = env.robot
+    robot.reset(FORK, _held(env))
+    assert robot.contacts(min_depth=0.0) == []
+    links = {name: robot._link_index[name] for name in ("arm_right_5_link", "arm_right_tool_link")}
+    closest = robot.p.getClosestPoints(robot.robot, robot.robot, 0.05, *links.values(), physicsClientId=robot.client)
+    simulated = min(point[8] for point in closest)
+    full = env.start_body_q.copy()
+    full[[body.joint_names.index(n) for n in JOINTS]] = FORK
+    poses = body.link_poses(full)[0]
+    tool = body.links[body.link_names.index("arm_right_tool_link")].as_mesh().copy()
+    tool.apply_transform(poses[body.link_names.index("arm_right_tool_link")])
+    posed_fork = Body("fork", tuple(p.copy().apply_transform(poses[body.link_names.index("arm_right_5_link")])
+                                    for p in fork.parts))
+    points = np.vstack([tool.vertices, tool.sample(20000, seed=0)])
+    exact = ExactDistance(posed_fork)(points)[0].min()
+    assert exact == pytest.approx(0.0155, abs=0.0005)
+    assert exact - 0.0025 < simulated < exact, "pybullet's margins (about 1 mm per shape) and the pieces' excess"

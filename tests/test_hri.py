@@ -207,7 +207,8 @@ def test_contacts_tell_a_robot_driven_into_a_person_from_a_person_striking_a_rob
     struck = run_episode(setup, "none", 0)
     hit = struck["collision_detail"]
     assert struck["collision"] and hit["with"] == "human" and not hit["robot_moving"], hit
-    assert abs(hit["robot_speed_mps"]) < 0.01 and hit["other_speed_mps"] > 0.5, hit
+    # the person closes at 1 m/s; along the normal of the piece of the chest the palm meets, 0.14 m/s of it
+    assert abs(hit["robot_speed_mps"]) < 0.01 and hit["other_speed_mps"] > 0.1, hit
     rows = markdown_rows(format_table(summarise([run_episode(scripted_setup, "none", 1), struck])))
     assert rows["# contacts, robot moving towards the person"] == ["1"]
     assert rows["# contacts, robot at rest or moving away"] == ["1"]

@@ -63,23 +63,28 @@ def test_identity_follows_the_weights_of_the_models(tmp_path):
 
 def test_metrics_on_hand_computed_episodes():
     """Step times, contact counts and the shared metrics of three made-up episodes, computed by hand."""
-    from redsdf.experiments.runner import collision_counts, control_metrics, mean_ci, step_times
+    from redsdf.experiments.runner import LENIENT, collision_counts, control_metrics, lenient_mean, mean_ci, step_times
 
     times = step_times([1.0, 2.0, 3.0, 4.0, 100.0], [2.0, 2.0, 2.0, 2.0, 2.0])
     assert times["distance_ms"] == 3.0 and times["distance_ms_mean"] == 22.0
     assert times["distance_ms_p95"] == pytest.approx(4.0 + 0.8 * 96.0), "numpy's linear percentile"
     assert times["step_ms"] == times["step_ms_mean"] == times["step_ms_p95"] == 2.0
 
-    def episode(collision_depth, smoothness, faults, step_mean):
+    def episode(collision_depth, smoothness, faults, step_mean, deep_later=False):
         detail = None if collision_depth is None else {"depth_m": collision_depth}
+        lenient = collision_depth is not None and (collision_depth > 0.001 or deep_later)
         return {"collision": detail is not None, "collision_detail": detail, "smoothness": smoothness,
                 "faults": faults, "distance_ms": 1.0, "step_ms": step_mean, "distance_ms_mean": 1.0,
-                "distance_ms_p95": 1.5, "step_ms_mean": step_mean, "step_ms_p95": 2 * step_mean}
+                "distance_ms_p95": 1.5, "step_ms_mean": step_mean, "step_ms_p95": 2 * step_mean,
+                LENIENT: {"collision": lenient, "success": not lenient}}
 
     records = [episode(None, 1.0, 0, 2.0), episode(None, 3.0, 5, 4.0), episode(0.0004, 99.0, 0, 6.0),
-               episode(0.002, 50.0, 1, 8.0)]
-    assert collision_counts(records) == {"collisions": 2, "collisions_deep": 1}
-    metrics = control_metrics(records)
+               episode(0.002, 50.0, 1, 8.0), episode(0.0001, 7.0, 0, 2.0, deep_later=True)]
+    assert collision_counts(records) == {"collisions": 3, "collisions_deep": 2}, \
+        "the 1 mm rule counts the episode that ran on past 0.1 mm into a deeper contact, not the one at 0.4 mm"
+    assert lenient_mean(records, "success") == mean_ci([1, 1, 1, 0, 0])
+    assert collision_counts(records[:1] + [{"collision": False}])["collisions_deep"] is None, "an older record"
+    metrics = control_metrics(records[:4])
     assert metrics["smoothness"] == mean_ci([1.0, 3.0]), "over the collision-free episodes"
     assert metrics["smoothness"][0] == 2.0 and metrics["smoothness"][1] == pytest.approx(1.96 * 2 ** 0.5 / 2 ** 0.5)
     assert metrics["faults"] == 6 and metrics["fault_episodes"] == 2

@@ -152,8 +152,13 @@ def test_wbc_command_end_to_end(tmp_path, capsys, env):
         assert rows["Episodes"][k] == "2"
         assert rows["Success rate"][k] == f"{100 * np.mean([r['success'] for r in mine]):.1f} %"
         assert rows["# collisions (any depth)"][k] == f"{sum(r['collision'] for r in mine)}/2"
-        deep = sum(r["collision"] and r["collision_detail"]["depth_m"] > 0.001 for r in mine)
-        assert rows["# of them deeper than 1 mm"][k] == f"{deep}/2"
+        lenient = [r["one_mm_rule"] for r in mine]
+        assert rows["# collisions, 1 mm rule (run on past shallower)"][k] == \
+            f"{sum(r['collision'] for r in lenient)}/2"
+        assert rows["Success rate, 1 mm rule"][k] == f"{100 * np.mean([r['success'] for r in lenient]):.1f} %"
+        for strict, later in zip(mine, lenient):  # the 1 mm rule's episode is the strict one, run on
+            assert later["steps"] >= strict["steps"] and (later["collision"] <= strict["collision"])
+            assert strict["collision"] or later == {k: strict[k] for k in later}
         assert rows["Fail-safe stops (steps; episodes)"][k] == \
             f"{sum(r['faults'] for r in mine)}; {sum(r['faults'] > 0 for r in mine)}"
         assert rows["Final err. (cm)"][k] == _mean_and_interval([100 * r["final_error_m"] for r in mine])
@@ -170,7 +175,8 @@ def test_wbc_command_end_to_end(tmp_path, capsys, env):
 def test_simulated_contacts_agree_with_the_exact_mesh_check(env):
     """The simulation collides convex pieces of the same link meshes the distance models are built from: over random
     configurations its verdict matches the exact mesh self-collision check (ArticulatedBody.collisions) nearly
-    always (pieces are within a few millimetres of the meshes, the check flags penetrations over 2 mm)."""
+    always (pieces stand up to 8 mm out of the meshes, benchmarks/collision_pieces.py; the check flags penetrations
+    over 2 mm)."""
     body, robot = env.body, env.robot
     rng = np.random.default_rng(11)
     verdicts = []

@@ -7,6 +7,7 @@ and drawing. pybullet holds at most 128 links, and TIAGo++ has 129 with its fing
 
 from __future__ import annotations
 
+import hashlib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,9 +21,8 @@ from redsdf.geometry.bodies import resolve_package_uri
 from redsdf.geometry.urdf import resolve_urdf
 
 CACHE = Path.home() / ".cache" / "redsdf" / "bullet"  # URDFs and hull meshes written for pybullet
-# The 1 mm rule of the earlier tables, now an option (ControlLoopConfig.contact_depth) and a second count: the
-# convex pieces are within a few millimetres of the meshes, and with the open link pieces closed by their hulls,
-# TIAGo++'s arm link 5 grazes its tool link by 0.1 to 0.3 mm in many configurations where the meshes do not touch.
+# The 1 mm rule of the earlier tables: an option (ControlLoopConfig.contact_depth) and a second count, the
+# experiments running each episode on past shallower contacts to the first deeper one
 CONTACT_DEPTH = 0.001  # metres
 DRIVES = ("velocity", "position+velocity", "position")  # how ``BulletRobot.drive`` makes the joints follow
 
@@ -32,7 +32,7 @@ def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = 
     mesh paths made absolute. Written once per body and collision model, atomically.
 
     ``collision`` chooses what the simulation collides: "visual", the body's own link meshes (the ones every
-    distance model of this project is built from), decomposed into convex pieces by pybullet's V-HACD, since
+    distance model of this project is built from), split into convex pieces (``convex_pieces``), since
     pybullet collides moving links as convex shapes; or "urdf", the URDF's collision elements (for TIAGo++ PAL's
     coarser collision meshes, outside the visual ones, most at the shoulders).
     """
@@ -40,7 +40,7 @@ def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = 
         raise InputError(f"collision must be 'visual' or 'urdf', got '{collision}'")
     source = resolve_urdf(body.spec.urdf)
     folder = cache / f"{body.name}-{body.fingerprint}"
-    path = folder / f"robot-{collision}.urdf"
+    path = folder / f"robot-{collision}-{PIECES_TAG}.urdf"
     if path.is_file():
         return path
     folder.mkdir(parents=True, exist_ok=True)
@@ -65,8 +65,8 @@ def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = 
             for old in element.findall("collision"):
                 element.remove(old)
             if name in body.link_names:
-                mesh = body.links[body.link_names.index(name)].as_mesh()
-                _add_mesh(element, "collision", _convex_pieces(mesh, folder / f"{name}_pieces.obj"))
+                parts = body.links[body.link_names.index(name)].parts
+                _add_mesh(element, "collision", _convex_pieces(parts, pieces_file(body, name, cache)))
     write_text(path, ET.tostring(root, encoding="unicode"))
     return path
 
@@ -82,24 +82,94 @@ def _add_mesh(link: ET.Element, tag: str, file: Path) -> None:
     ET.SubElement(ET.SubElement(shape, "geometry"), "mesh", filename=str(file))
 
 
-def _convex_pieces(mesh, file: Path) -> Path:
-    """``mesh`` decomposed into convex pieces by V-HACD, as one OBJ of several objects (pybullet makes a compound
-    shape of them). The settings keep pieces within a few millimetres of the mesh at about a second per link."""
-    import pybullet
+# How a link is split into the convex pieces pybullet collides (it collides moving links as convex shapes only).
+# pybullet's own V-HACD gave every TIAGo++ link one piece, its whole convex hull (its error estimate at any
+# affordable voxel resolution exceeds the links' concavity), up to 69 mm outside the torso's mesh and 19 mm outside
+# arm link 5's fork, where the tool link then "touched" it. CoACD (Wei et al., SIGGRAPH 2022) cuts each closed part
+# of a link by its concavity; the parts are closed meshes already (``geometry.bodies``), so its remeshing is off.
+# Measured per link by benchmarks/collision_pieces.py (docs/control.md).
+PIECES = {"threshold": 0.03, "preprocess_mode": "off", "mcts_iterations": 40, "mcts_max_depth": 2,
+          "resolution": 1000, "seed": 0}
+PIECES_TAG = "coacd-1"  # in the cached files' names: change it with PIECES, so that no old pieces are reused
+HULL_TOLERANCE = 0.004  # metres: a part whose convex hull is this close to it is kept as one piece (CoACD cut
+# TIAGo++'s 3.8 mm antennas into 142 pieces in 34 s each)
 
-    if file.is_file():
-        return file
-    source = _export(mesh, file.with_suffix(".in.obj"))
-    with atomic_path(file) as tmp:
-        client = pybullet.connect(pybullet.DIRECT)
-        try:
-            pybullet.vhacd(str(source), str(tmp), str(file.with_suffix(".log")), resolution=50_000, concavity=0.005,
-                           maxNumVerticesPerCH=64, physicsClientId=client)
-        finally:
-            pybullet.disconnect(client)
-    source.unlink()
-    file.with_suffix(".log").unlink(missing_ok=True)
+
+def convex_pieces(parts, cache: Path | None = CACHE) -> list:
+    """A link's closed parts (trimesh.Trimesh each, metres) as convex pieces (trimesh.Trimesh each): per part its
+    convex hull where that stands within ``HULL_TOLERANCE`` of it, else CoACD's pieces with ``PIECES`` (or the hull
+    still, where CoACD's stand out more). Each part's pieces are cached under ``cache`` by the part's content, so
+    that the bodies sharing a mesh (TIAGo++ in every task) split it once; None: no cache."""
+    pieces = []
+    for part in parts:
+        if len(part.faces) < 4:  # a stray facet of the source mesh: no volume to collide
+            continue
+        if cache is None:
+            pieces += _part_pieces(part)
+            continue
+        key = hashlib.sha256(np.ascontiguousarray(part.vertices, dtype=np.float64).tobytes()
+                             + np.ascontiguousarray(part.faces, dtype=np.int64).tobytes()).hexdigest()[:20]
+        file = cache / "pieces" / f"{key}-{PIECES_TAG}.obj"
+        if not file.is_file():
+            file.parent.mkdir(parents=True, exist_ok=True)
+            _write_pieces(_part_pieces(part), file)
+        pieces += read_pieces(file)
+    return pieces
+
+
+def _part_pieces(part) -> list:
+    import coacd
+    import trimesh
+
+    hull = [part.convex_hull]
+    hull_excess = surface_excess([part], hull).max()
+    if hull_excess <= HULL_TOLERANCE:
+        return hull
+    coacd.set_log_level("error")
+    split = [trimesh.Trimesh(v, f) for v, f in
+             coacd.run_coacd(coacd.Mesh(np.asarray(part.vertices), np.asarray(part.faces)), **PIECES)]
+    return split if surface_excess([part], split).max() < hull_excess else hull
+
+
+def surface_excess(parts, pieces: list, samples: int = 2000) -> np.ndarray:
+    """(samples * len(pieces),) metres: the signed distance to the union of the closed meshes ``parts`` of points
+    sampled on the pieces' surfaces (positive outside: how far a piece stands out of the link)."""
+    import trimesh
+
+    from redsdf.geometry.bodies import Body
+    from redsdf.geometry.exact import ExactDistance
+
+    points = np.vstack([trimesh.sample.sample_surface(p, samples, seed=0)[0] for p in pieces])
+    return ExactDistance(Body("link", tuple(parts)))(points)[0]
+
+
+def _convex_pieces(parts, file: Path) -> Path:
+    """The ``convex_pieces`` of a link's parts as one OBJ (``_write_pieces``), written once."""
+    if not file.is_file():
+        _write_pieces(convex_pieces(parts, file.parent.parent), file)
     return file
+
+
+def _write_pieces(pieces: list, file: Path) -> None:
+    """Convex pieces as one OBJ of several objects (pybullet makes a compound shape of them), atomically."""
+    import trimesh
+
+    scene = trimesh.Scene({f"convex_{k}": piece for k, piece in enumerate(pieces)})
+    with atomic_path(file) as tmp:
+        scene.export(str(tmp), file_type="obj")
+
+
+def pieces_file(body: ArticulatedBody, link: str, cache: Path = CACHE) -> Path:
+    """Where the simulation keeps ``link``'s convex pieces (``bullet_urdf`` and ``PosedBody`` write them)."""
+    return cache / f"{body.name}-{body.fingerprint}" / f"{link}_{PIECES_TAG}.obj"
+
+
+def read_pieces(file: Path) -> list:
+    """The convex pieces (trimesh.Trimesh each) of a pieces file."""
+    import trimesh
+
+    loaded = trimesh.load(str(file), force="scene", process=False, split_objects=True, group_material=False)
+    return [g for g in loaded.geometry.values() if len(g.vertices) >= 4]
 
 
 def _links_without_geometry_between(root: ET.Element, kept: set[str]) -> set[str]:
@@ -121,7 +191,7 @@ class ControlLoopConfig:
     episode_s: float = 30.0  # IV-B
     substeps: int = 4  # physics steps per control step (authors: 240 Hz)
     collision: str = "visual"  # what collides in the simulation: the link meshes every distance model is built
-    # from ("visual", convex pieces by V-HACD) or the URDF's collision meshes ("urdf"; PAL's, coarser)
+    # from ("visual", their convex pieces: convex_pieces) or the URDF's collision meshes ("urdf"; PAL's, coarser)
     contact_depth: float = 0.0  # metres: overlaps deeper than this are contacts; 0, strict: any overlap in any
     # physics sub-step; CONTACT_DEPTH, 1 mm, the rule of the earlier tables
     drive: str = "velocity"  # how the motors follow the command: pybullet's velocity control (the joints move at
@@ -447,7 +517,7 @@ class BulletRobot:
 class PosedBody:
     """An articulated body in a BulletRobot's simulation that does not react (a person who pays the robot no
     attention, paper IV-C): each link is a static body of its own, its collision shape the convex pieces of its
-    mesh (V-HACD, as ``bullet_urdf`` makes them), put where ``pose(q, root)`` says every control step. Static
+    mesh (``convex_pieces``, as for the robot), put where ``pose(q, root)`` says every control step. Static
     bodies cost the physics nothing but their contacts; a jointed multibody held by motors made each step 3.7
     times slower here. It collides with the robot, not with itself.
     """
@@ -459,7 +529,7 @@ class PosedBody:
         self.ids: dict[str, int] = {}
         for name, link in zip(body.link_names, body.links):
             mesh = link.as_mesh()
-            pieces = _convex_pieces(mesh, folder / f"{name}_pieces.obj")
+            pieces = _convex_pieces(link.parts, pieces_file(body, name, cache))
             self.ids[name] = self._link_body(pieces, _export(mesh, folder / f"{name}_visual.obj")
                                              if not (folder / f"{name}_visual.obj").is_file()
                                              else folder / f"{name}_visual.obj")
@@ -467,13 +537,10 @@ class PosedBody:
         self.names = {v: k for k, v in self.ids.items()}
 
     def _link_body(self, pieces: Path, visual: Path) -> int:
-        import trimesh
-
-        files = sorted(pieces.parent.glob(f"{pieces.stem}.*.obj"))
-        if not files:  # one file per convex piece: pybullet's shape arrays take mesh files, each made convex
-            loaded = trimesh.load(str(pieces), force="scene", process=False)
-            hulls = [g for g in loaded.geometry.values() if len(g.vertices) >= 4]
-            files = [_export(h, pieces.parent / f"{pieces.stem}.{k:03d}.obj") for k, h in enumerate(hulls)]
+        files = []  # one file per convex piece: pybullet's shape arrays take mesh files, each made convex
+        for k, hull in enumerate(read_pieces(pieces)):
+            file = pieces.parent / f"{pieces.stem}.{k:03d}.obj"
+            files.append(file if file.is_file() else _export(hull, file))
         shape = self.sim._call("createCollisionShapeArray", shapeTypes=[self.sim.p.GEOM_MESH] * len(files),
                                fileNames=[str(f) for f in files])
         look = self.sim._call("createVisualShape", self.sim.p.GEOM_MESH, fileName=str(visual),

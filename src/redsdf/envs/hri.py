@@ -70,9 +70,15 @@ class SharedStep:
 
     @property
     def collision(self) -> tuple[str, Contact] | None:
+        """The contact that ends the episode (the person's first, then the table's, then the robot's own)."""
+        return self.deeper_than(-1.0)
+
+    def deeper_than(self, depth: float) -> tuple[str, Contact] | None:
+        """As ``collision``, of the contacts deeper than ``depth`` metres only."""
         for what in ("human", "table", "self"):
-            if self.contacts.get(what):
-                return what, self.contacts[what][0]
+            found = [c for c in self.contacts.get(what, []) if c.depth > depth]
+            if found:
+                return what, found[0]
         return None
 
 

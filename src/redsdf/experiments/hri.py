@@ -25,13 +25,15 @@ from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
 from redsdf.control.separation import MotionEstimator, SeparationConfig
 from redsdf.control.smoothness import Smoothness
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
+from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
 from redsdf.experiments.methods import PERSON_LINKS, CommandShaping, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import CAUTIOUS_PERLINK, resolved_methods
-from redsdf.experiments.runner import (check_exempt_pairs, collision_counts, collision_rows, contact_kinds,
-                                      contact_record, control_metrics, control_rows, exempt_pairs, identity,
-                                      markdown_table, mean_ci, plus_minus, run_episodes, step_times)
+from redsdf.experiments.runner import (LENIENT, check_exempt_pairs, collision_counts, collision_rows,
+                                      contact_kinds, contact_record, control_metrics, control_rows, exempt_pairs,
+                                      identity, lenient_mean, markdown_table, mean_ci, plus_minus, run_episodes,
+                                      step_times)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -241,9 +243,18 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     controller.reset()
     motion = MotionEstimator()  # the person's joint and root velocities, from the replayed frames
     active, held, steps, collision, faults, fallback_steps, slowed = 0, 0, 0, None, [], 0, 0
+    strict, deep_collision = None, None
+    run_on_depth = max(c.contact_depth, CONTACT_DEPTH)  # episodes run on past shallower contacts: both rules' counts
     smoothness = Smoothness(c.control_hz)
     distance_ms, step_ms, nearest, errors, events = [], [], [], [], []
     watch = _Events(controller, controllers.points["arm"].links)
+
+    def outcome(contact: dict | None) -> dict:
+        """What the episode's rule-dependent metrics are if it ends now, in ``contact`` (None: no contact)."""
+        return {"steps": steps, "collision": contact is not None, "collision_detail": contact,
+                "targets_reached": active, "success": active == len(targets),
+                **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step()))}  # over the steps run
+
     for step in range(c.steps):
         answered_before = controllers.fallbacks()
         observed = (*human, motion.update(*human, env.person.stamp_s))
@@ -266,8 +277,12 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
             nearest.append(command.min_distance)
             events.extend((step * c.dt, what) for what in watch(command))
         hit = result.collision
-        if hit is not None:
+        if hit is not None and collision is None:  # the strict rule's end: the outcome as it stands now
             collision = contact_record(*hit, steps * c.dt)
+            strict = outcome(collision)
+        deep = result.deeper_than(run_on_depth)
+        if deep is not None:  # the 1 mm rule's end
+            deep_collision = contact_record(*deep, steps * c.dt)
             break
         held = held + 1 if error < c.success_radius and active < len(targets) else 0
         if held >= c.success_steps:
@@ -276,9 +291,8 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
                 controller.reset(pids_only=True)  # a new target: the PID starts afresh
                 events.append((steps * c.dt, "target switch"))
     record = {
-        "method": method, "seed": seed, "clip": clip_name, "steps": steps, "collision": collision is not None,
-        "collision_detail": collision, "targets_reached": active, "success": active == len(targets),
-        **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step())),  # over the steps run
+        "method": method, "seed": seed, "clip": clip_name, **(strict or outcome(deep_collision)),
+        LENIENT: {k: v for k, v in outcome(deep_collision).items() if k != "smoothness_terms"},  # as it ran on
         **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }
@@ -355,6 +369,7 @@ def summarise(records: list[dict]) -> dict[str, dict]:
             "collisions_with": {what: hits.count(what) for what in ("human", "table", "self")},
             "human_contacts": contact_kinds([r["collision_detail"] for r in mine]),
             "targets": mean_ci([r["targets_reached"] for r in mine]),
+            "targets_lenient": lenient_mean(mine, "targets_reached"),
             "all_targets": float(np.mean([r["success"] for r in mine])),
             **control_metrics(mine),
             "fallbacks": int(sum(r.get("fallbacks", 0) for r in mine)),  # episodes run before it was counted: 0
@@ -388,6 +403,8 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
                                     ("# contacts, robot at rest or moving away",
                                      lambda s: str(s.get("human_contacts", {}).get("robot_still", "-"))),
                                     ("# targets (of 9)", lambda s: plus_minus(s["targets"])),
+                                    ("# targets, 1 mm rule", lambda s: "-" if s.get("targets_lenient") is None
+                                     else plus_minus(s["targets_lenient"])),
                                     ("All 9 reached", lambda s: f"{100 * s['all_targets']:.1f} %"),
                                     *control_rows(threads),
                                     ("Per-link fallbacks (steps)", lambda s: str(s.get("fallbacks", 0))),

@@ -32,20 +32,33 @@ def contact_record(what: str, contact, time_s: float) -> dict:
             "robot_moving": bool(contact.robot_speed > MOVING_TOWARDS)}
 
 
-def collision_counts(records: list[dict]) -> dict[str, int]:
-    """Episodes that ended in a contact: at any depth (the strict count, as the episodes were run) and of those,
-    deeper than 1 mm (``envs.bullet.CONTACT_DEPTH``, the rule of the earlier tables) in the step it was found."""
-    from redsdf.envs.bullet import CONTACT_DEPTH
+LENIENT = "one_mm_rule"  # a record's outcome under the earlier tables' rule: an episode runs on past contacts
+# shallower than 1 mm (``envs.bullet.CONTACT_DEPTH``) to the first deeper one; the physics does not depend on the
+# counting, so one run gives both rules' outcomes: the record's own fields are the strict rule's
 
-    hit = [r for r in records if r["collision"]]
-    deep = [r for r in hit if (r.get("collision_detail") or {}).get("depth_m", 1.0) > CONTACT_DEPTH]
-    return {"collisions": len(hit), "collisions_deep": len(deep)}
+
+def collision_counts(records: list[dict]) -> dict[str, int | None]:
+    """Episodes that ended in a contact: at any depth (the strict rule, the record's own) and under the 1 mm rule
+    (``LENIENT``; None when some record predates it)."""
+    lenient = [r[LENIENT] for r in records if LENIENT in r]
+    return {"collisions": sum(r["collision"] for r in records),
+            "collisions_deep": sum(r["collision"] for r in lenient) if len(lenient) == len(records) else None}
+
+
+def lenient_mean(records: list[dict], key: str) -> tuple[float, float] | None:
+    """Mean and 95 % interval of ``key`` of the records' outcomes under the 1 mm rule (None: some predate it)."""
+    if not records or any(LENIENT not in r for r in records):
+        return None
+    return mean_ci([float(r[LENIENT][key]) for r in records])
 
 
 def collision_rows() -> list[tuple[str, Callable]]:
     """The table rows of ``collision_counts``."""
+    def deep(s: dict) -> str:
+        return "-" if s.get("collisions_deep") is None else f"{s['collisions_deep']}/{s['episodes']}"
+
     return [("# collisions (any depth)", lambda s: f"{s['collisions']}/{s['episodes']}"),
-            ("# of them deeper than 1 mm", lambda s: f"{s['collisions_deep']}/{s['episodes']}")]
+            ("# collisions, 1 mm rule (run on past shallower)", deep)]
 
 
 def contact_kinds(details: list[dict | None]) -> dict[str, int]:

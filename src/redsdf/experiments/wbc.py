@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.control.smoothness import Smoothness
+from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import (TABLE_METHODS, CommandShaping, PoIConfig, WholeBodyControllers, parse_method,
                                        resolved_methods)
-from redsdf.experiments.runner import (check_exempt_pairs, collision_counts, collision_rows, contact_record,
-                                      control_metrics, control_rows, exempt_pairs, identity, markdown_table, mean_ci,
-                                      plus_minus, run_episodes, step_times)
+from redsdf.experiments.runner import (LENIENT, check_exempt_pairs, collision_counts, collision_rows,
+                                      contact_record, control_metrics, control_rows, exempt_pairs, identity,
+                                      lenient_mean, markdown_table, mean_ci, plus_minus, run_episodes, step_times)
 
 
 @dataclass
@@ -69,6 +70,9 @@ def _controller(setup: str, method: str):
     return _scene(setup)[1].controller(method)
 
 
+LENIENT_KEYS = ("steps", "collision", "collision_detail", "success", "final_error_m", "reach_time_s", "smoothness")
+
+
 def _setup(config: WholeBodyExperimentConfig) -> str:
     """What every episode shares, as a JSON string: the task, the points, the models (and their weights' hashes),
     the link pairs whose contacts do not count, the threads and the code's version; not the methods or the number
@@ -95,9 +99,21 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     q, targets = env.reset(seed)
     controller.reset()
     hands = env.hands()
-    held, still, reach_step, collision, faults = 0, 0, None, None, []
+    held, still, reach_step, collision, deep_collision, strict, faults = 0, 0, None, None, None, None, []
+    run_on_depth = max(c.contact_depth, CONTACT_DEPTH)  # episodes run on past shallower contacts: both rules' counts
     smoothness, steps = Smoothness(c.control_hz), 0
     distance_ms, step_ms, nearest, errors, speeds = [], [], [], [], []
+
+    def outcome(contact: dict | None) -> dict:
+        """What the episode's rule-dependent metrics are if it ends now, in ``contact`` (None: no contact)."""
+        final = {side: float(np.linalg.norm(hands[side] - targets[side])) for side in HANDS}
+        return {"steps": steps, "collision": contact is not None, "collision_detail": contact,
+                "success": contact is None and max(final.values()) < c.success_radius,
+                "final_error_m": float(np.mean(list(final.values()))), "final_error_per_hand_m": final,
+                "reach_time_s": (reach_step * c.dt) if reach_step is not None else c.episode_s,
+                # mean over the full episode's steps: a settled tail adds nothing, as it would if it were run
+                **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step(c.steps - 1)))}
+
     for step in range(c.steps):
         command = controller.step(q, targets)
         if command.reason:
@@ -114,8 +130,12 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
             errors.append([error[s] for s in HANDS])
             nearest.append(command.min_distance)
             speeds.append(float(np.abs(command.qdot).max()))
-        if result.contacts:
+        if result.contacts and collision is None:  # the strict rule's end: the outcome as it stands now
             collision = contact_record("self", result.contacts[0], steps * c.dt)
+            strict = outcome(collision)
+        deep = [contact for contact in result.contacts if contact.depth > run_on_depth]
+        if deep:  # the 1 mm rule's end
+            deep_collision = contact_record("self", deep[0], steps * c.dt)
             break
         held = held + 1 if max(error.values()) < c.success_radius else 0
         if held > c.success_steps and reach_step is None:
@@ -123,18 +143,10 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         still = still + 1 if held and np.abs(command.qdot).max() < c.settle_speed else 0
         if c.settle_s and still >= c.settle_s * c.control_hz:
             break  # settled: the rest of the episode would repeat this still state
-    final = {side: float(np.linalg.norm(hands[side] - targets[side])) for side in HANDS}
-    record = {
-        "method": method, "seed": seed, "steps": steps, "collision": collision is not None,
-        "collision_detail": collision,
-        "success": collision is None and max(final.values()) < c.success_radius,
-        "final_error_m": float(np.mean(list(final.values()))), "final_error_per_hand_m": final,
-        "reach_time_s": (reach_step * c.dt) if reach_step is not None else c.episode_s,
-        # mean over the full episode's steps: a settled tail adds nothing, as it would if it were run
-        **dict(zip(("smoothness", "smoothness_terms"), smoothness.per_step(c.steps - 1))),
-        **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
-        "targets": {side: targets[side].tolist() for side in HANDS},
-    }
+    record = {"method": method, "seed": seed, **(strict or outcome(deep_collision)),
+              **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
+              "targets": {side: targets[side].tolist() for side in HANDS}}
+    record[LENIENT] = {k: v for k, v in outcome(deep_collision).items() if k in LENIENT_KEYS}  # as it ran on
     if trace:
         record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "max_speed": speeds, "dt": c.dt}
     return record
@@ -157,7 +169,7 @@ def summarise(records: list[dict]) -> dict[str, dict]:
         mine = [r for r in records if r["method"] == method]
         summary[method] = {
             "episodes": len(mine), "success_rate": float(np.mean([r["success"] for r in mine])),
-            **collision_counts(mine),
+            "success_rate_lenient": lenient_mean(mine, "success"), **collision_counts(mine),
             "final_error_cm": mean_ci([100 * r["final_error_m"] for r in mine]),
             "reach_time_s": mean_ci([r["reach_time_s"] for r in mine]),
             **control_metrics(mine),
@@ -170,6 +182,8 @@ def format_table(summary: dict[str, dict], threads: int = 1) -> str:
     return markdown_table(summary, [("Episodes", lambda s: str(s["episodes"])),
                                     ("Success rate", lambda s: f"{100 * s['success_rate']:.1f} %"),
                                     *collision_rows(),
+                                    ("Success rate, 1 mm rule", lambda s: "-" if s["success_rate_lenient"] is None
+                                     else f"{100 * s['success_rate_lenient'][0]:.1f} %"),
                                     ("Final err. (cm)", lambda s: plus_minus(s["final_error_cm"])),
                                     ("Reach time (s)", lambda s: plus_minus(s["reach_time_s"])),
                                     *control_rows(threads)])
