@@ -104,3 +104,17 @@ def test_the_collision_pieces_follow_the_meshes(env):
     exact = ExactDistance(posed_fork)(points)[0].min()
     assert exact == pytest.approx(0.0155, abs=0.0005)
     assert exact - 0.0025 < simulated < exact, "pybullet's margins (about 1 mm per shape) and the pieces' excess"
+
+
+def test_pieces_files_round_trip(tmp_path):
+    """A pieces file keeps every piece apart (trimesh merges an OBJ's objects unless told not to: one merged hull
+    would be all the simulation sees)."""
+    import trimesh
+
+    from redsdf.envs.bullet import _write_pieces, read_pieces
+
+    boxes = [trimesh.creation.box((0.1, 0.1, 0.1)).apply_translation((0.3 * k, 0.0, 0.0)) for k in range(3)]
+    _write_pieces(boxes, tmp_path / "pieces.obj")
+    read = read_pieces(tmp_path / "pieces.obj")
+    assert len(read) == 3
+    assert sorted(round(float(p.bounds[0, 0]), 6) for p in read) == [-0.05, 0.25, 0.55]

@@ -36,12 +36,13 @@ from redsdf.model.field import Field
 DISTANCES = ("redsdf", "perlink", "spheres", "authorspheres", "exact")
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
 # Chosen by benchmarks/tune_wbc.py on 6 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
-# `choose_presets`, for velocity control, contacts at any depth and the fitted spheres: "task" the most
+# `choose_presets`, for velocity control, contacts at any depth, the fitted spheres and the simulation's convex
+# pieces (commit cc294b7; the spheres' presets changed with the pieces, the fields' did not): "task" the most
 # successful setting, "cautious" the most successful of the fewest collisions among the settings that repel at
 # least as strongly; the table is docs/wbc_tuning.md. The exact distance takes the per-link field's presets (both
 # near-exact), the authors' spheres the fitted spheres'.
 TASK_PERLINK, CAUTIOUS_PERLINK = RepulsionConfig(kappa=0.05, v_bar=0.8), RepulsionConfig(kappa=0.05, v_bar=2.0)
-TASK_SPHERES, CAUTIOUS_SPHERES = RepulsionConfig(kappa=0.03, v_bar=1.0), RepulsionConfig(kappa=0.03, v_bar=2.0)
+TASK_SPHERES, CAUTIOUS_SPHERES = RepulsionConfig(kappa=0.05, v_bar=2.0), RepulsionConfig(kappa=0.1, v_bar=2.0)
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
     "redsdf": {"task": RepulsionConfig(kappa=0.12, v_bar=0.8), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
     "perlink": {"task": TASK_PERLINK, "cautious": CAUTIOUS_PERLINK},
