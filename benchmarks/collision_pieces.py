@@ -6,9 +6,9 @@
 Every distance model of the project is built from the same meshes, so a piece standing out of its mesh by e mm is
 a contact the simulation reports e mm before the meshes touch. Prints (and writes, with --out) a markdown table:
 faces, the hull's largest excess, the pieces, their largest and 99th-percentile excess (2000 surface samples per
-piece), the seconds the split took
-(per closed part: its hull or CoACD's pieces, ``envs.bullet.PIECES``; "cached" where the simulation had made them). Mirror-image links (TIAGo++'s left arm
-and hand) are left out: their meshes are the right side's.
+piece), the seconds the split took (per closed part: its hull or CoACD's pieces, ``envs.bullet.PIECES``; "cached"
+where the simulation had made them). Mirror-image links (TIAGo++'s left arm and hand) are left out: their meshes
+are the right side's.
 """
 
 from __future__ import annotations

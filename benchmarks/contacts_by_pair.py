@@ -6,7 +6,8 @@ Reads each run folder's episodes.jsonl (whole-body or shared-workspace) and prin
 per method and pair of links (or link and the person or table), the number of episodes that ended in a contact
 there, how many of those deeper than 1 mm when found, how many the 1 mm rule (the episode run on past shallower
 contacts) also ended in a contact (anywhere; "-" for records from before that was kept), how many with the robot
-moving towards what it touched (faster than 5 cm/s along the contact normal, ``experiments.runner.MOVING_TOWARDS``) and the deepest.
+moving towards what it touched (faster than 5 cm/s along the contact normal, ``experiments.runner.MOVING_TOWARDS``)
+and the deepest.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ def contact_table(folder: Path, episodes_per_method: int | None = None) -> str:
         deep = sum(d["depth_m"] > CONTACT_DEPTH for d in found)
         moving = sum(d.get("robot_moving", True) for d in found)
         deepest = 1000 * max(d["depth_m"] for d in found)
-        lenient = "-" if any(d["lenient"] is None for d in found) else str(sum(d["lenient"]["collision"] for d in found))
+        later = [d["lenient"] for d in found]
+        lenient = "-" if None in later else str(sum(d["collision"] for d in later))
         lines.append(f"| {method} (of {episodes[method]}) | {links} | {len(found)} | {deep} | {lenient} | {moving} | "
                      f"{deepest:.3f} |")
     return "\n".join(lines) + "\n"

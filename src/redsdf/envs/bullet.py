@@ -66,7 +66,7 @@ def bullet_urdf(body: ArticulatedBody, collision: str = "visual", cache: Path = 
                 element.remove(old)
             if name in body.link_names:
                 parts = body.links[body.link_names.index(name)].parts
-                _add_mesh(element, "collision", _convex_pieces(parts, pieces_file(body, name, cache)))
+                _add_mesh(element, "collision", _convex_pieces(parts, pieces_file(body, name, cache), cache))
     write_text(path, ET.tostring(root, encoding="unicode"))
     return path
 
@@ -95,17 +95,14 @@ HULL_TOLERANCE = 0.004  # metres: a part whose convex hull is this close to it i
 # TIAGo++'s 3.8 mm antennas into 142 pieces in 34 s each)
 
 
-def convex_pieces(parts, cache: Path | None = CACHE) -> list:
+def convex_pieces(parts, cache: Path = CACHE) -> list:
     """A link's closed parts (trimesh.Trimesh each, metres) as convex pieces (trimesh.Trimesh each): per part its
     convex hull where that stands within ``HULL_TOLERANCE`` of it, else CoACD's pieces with ``PIECES`` (or the hull
     still, where CoACD's stand out more). Each part's pieces are cached under ``cache`` by the part's content, so
-    that the bodies sharing a mesh (TIAGo++ in every task) split it once; None: no cache."""
+    that the bodies sharing a mesh (TIAGo++ in every task) split it once."""
     pieces = []
     for part in parts:
         if len(part.faces) < 4:  # a stray facet of the source mesh: no volume to collide
-            continue
-        if cache is None:
-            pieces += _part_pieces(part)
             continue
         key = hashlib.sha256(np.ascontiguousarray(part.vertices, dtype=np.float64).tobytes()
                              + np.ascontiguousarray(part.faces, dtype=np.int64).tobytes()).hexdigest()[:20]
@@ -143,10 +140,10 @@ def surface_excess(parts, pieces: list, samples: int = 2000) -> np.ndarray:
     return ExactDistance(Body("link", tuple(parts)))(points)[0]
 
 
-def _convex_pieces(parts, file: Path) -> Path:
+def _convex_pieces(parts, file: Path, cache: Path) -> Path:
     """The ``convex_pieces`` of a link's parts as one OBJ (``_write_pieces``), written once."""
     if not file.is_file():
-        _write_pieces(convex_pieces(parts, file.parent.parent), file)
+        _write_pieces(convex_pieces(parts, cache), file)
     return file
 
 
@@ -529,7 +526,7 @@ class PosedBody:
         self.ids: dict[str, int] = {}
         for name, link in zip(body.link_names, body.links):
             mesh = link.as_mesh()
-            pieces = _convex_pieces(link.parts, pieces_file(body, name, cache))
+            pieces = _convex_pieces(link.parts, pieces_file(body, name, cache), cache)
             self.ids[name] = self._link_body(pieces, _export(mesh, folder / f"{name}_visual.obj")
                                              if not (folder / f"{name}_visual.obj").is_file()
                                              else folder / f"{name}_visual.obj")

@@ -25,15 +25,14 @@ from redsdf.control.apf import Controller, Obstacle, PIDConfig, RepulsionConfig
 from redsdf.control.separation import MotionEstimator, SeparationConfig
 from redsdf.control.smoothness import Smoothness
 from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
-from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
 from redsdf.experiments.methods import PERSON_LINKS, CommandShaping, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import CAUTIOUS_PERLINK, resolved_methods
 from redsdf.experiments.runner import (LENIENT, check_exempt_pairs, collision_counts, collision_rows,
                                       contact_kinds, contact_record, control_metrics, control_rows, exempt_pairs,
-                                      identity, lenient_mean, markdown_table, mean_ci, plus_minus, run_episodes,
-                                      step_times)
+                                      identity, lenient_mean, lenient_outcome, markdown_table, mean_ci,
+                                      plus_minus, run_episodes, run_on_depth, step_times)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
 DISTANCES = ("hands", "redsdf")
@@ -244,7 +243,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     motion = MotionEstimator()  # the person's joint and root velocities, from the replayed frames
     active, held, steps, collision, faults, fallback_steps, slowed = 0, 0, 0, None, [], 0, 0
     strict, deep_collision = None, None
-    run_on_depth = max(c.contact_depth, CONTACT_DEPTH)  # episodes run on past shallower contacts: both rules' counts
+    deepest_allowed = run_on_depth(c)  # episodes run on past shallower contacts: both rules' counts
     smoothness = Smoothness(c.control_hz)
     distance_ms, step_ms, nearest, errors, events = [], [], [], [], []
     watch = _Events(controller, controllers.points["arm"].links)
@@ -280,7 +279,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         if hit is not None and collision is None:  # the strict rule's end: the outcome as it stands now
             collision = contact_record(*hit, steps * c.dt)
             strict = outcome(collision)
-        deep = result.deeper_than(run_on_depth)
+        deep = result.deeper_than(deepest_allowed)
         if deep is not None:  # the 1 mm rule's end
             deep_collision = contact_record(*deep, steps * c.dt)
             break
@@ -292,7 +291,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
                 events.append((steps * c.dt, "target switch"))
     record = {
         "method": method, "seed": seed, "clip": clip_name, **(strict or outcome(deep_collision)),
-        LENIENT: {k: v for k, v in outcome(deep_collision).items() if k != "smoothness_terms"},  # as it ran on
+        LENIENT: lenient_outcome(outcome(deep_collision)),  # as it ran on
         **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
         "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }

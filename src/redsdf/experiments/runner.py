@@ -37,6 +37,18 @@ LENIENT = "one_mm_rule"  # a record's outcome under the earlier tables' rule: an
 # counting, so one run gives both rules' outcomes: the record's own fields are the strict rule's
 
 
+def run_on_depth(task: ControlLoopConfig) -> float:
+    """Metres: the depth of the contact that ends an episode, run on past shallower ones (``LENIENT``)."""
+    from redsdf.envs.bullet import CONTACT_DEPTH
+
+    return max(task.contact_depth, CONTACT_DEPTH)
+
+
+def lenient_outcome(outcome: dict) -> dict:
+    """What a record keeps under ``LENIENT`` of an episode's outcome: what the tables read, not the splits."""
+    return {k: v for k, v in outcome.items() if k not in ("smoothness_terms", "final_error_per_hand_m")}
+
+
 def collision_counts(records: list[dict]) -> dict[str, int | None]:
     """Episodes that ended in a contact: at any depth (the strict rule, the record's own) and under the 1 mm rule
     (``LENIENT``; None when some record predates it)."""

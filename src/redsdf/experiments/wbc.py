@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.control.smoothness import Smoothness
-from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import (TABLE_METHODS, CommandShaping, PoIConfig, WholeBodyControllers, parse_method,
                                        resolved_methods)
 from redsdf.experiments.runner import (LENIENT, check_exempt_pairs, collision_counts, collision_rows,
                                       contact_record, control_metrics, control_rows, exempt_pairs, identity,
-                                      lenient_mean, markdown_table, mean_ci, plus_minus, run_episodes, step_times)
+                                      lenient_mean, lenient_outcome, markdown_table, mean_ci, plus_minus,
+                                      run_episodes, run_on_depth, step_times)
 
 
 @dataclass
@@ -70,9 +70,6 @@ def _controller(setup: str, method: str):
     return _scene(setup)[1].controller(method)
 
 
-LENIENT_KEYS = ("steps", "collision", "collision_detail", "success", "final_error_m", "reach_time_s", "smoothness")
-
-
 def _setup(config: WholeBodyExperimentConfig) -> str:
     """What every episode shares, as a JSON string: the task, the points, the models (and their weights' hashes),
     the link pairs whose contacts do not count, the threads and the code's version; not the methods or the number
@@ -100,7 +97,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     controller.reset()
     hands = env.hands()
     held, still, reach_step, collision, deep_collision, strict, faults = 0, 0, None, None, None, None, []
-    run_on_depth = max(c.contact_depth, CONTACT_DEPTH)  # episodes run on past shallower contacts: both rules' counts
+    deepest_allowed = run_on_depth(c)  # episodes run on past shallower contacts: both rules' counts
     smoothness, steps = Smoothness(c.control_hz), 0
     distance_ms, step_ms, nearest, errors, speeds = [], [], [], [], []
 
@@ -133,7 +130,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         if result.contacts and collision is None:  # the strict rule's end: the outcome as it stands now
             collision = contact_record("self", result.contacts[0], steps * c.dt)
             strict = outcome(collision)
-        deep = [contact for contact in result.contacts if contact.depth > run_on_depth]
+        deep = [contact for contact in result.contacts if contact.depth > deepest_allowed]
         if deep:  # the 1 mm rule's end
             deep_collision = contact_record("self", deep[0], steps * c.dt)
             break
@@ -146,7 +143,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     record = {"method": method, "seed": seed, **(strict or outcome(deep_collision)),
               **step_times(distance_ms, step_ms), "faults": len(faults), "first_fault": faults[0] if faults else "",
               "targets": {side: targets[side].tolist() for side in HANDS}}
-    record[LENIENT] = {k: v for k, v in outcome(deep_collision).items() if k in LENIENT_KEYS}  # as it ran on
+    record[LENIENT] = lenient_outcome(outcome(deep_collision))  # as it ran on
     if trace:
         record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "max_speed": speeds, "dt": c.dt}
     return record
