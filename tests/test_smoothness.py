@@ -111,3 +111,66 @@ def test_the_smoothness_split_adds_up_to_the_total():
     stop.add(np.ones(3), {"attraction": np.ones(3)})
     stop.add(np.zeros(3))
     assert_close(np.array([stop.total, stop.terms[RESCALING]]), [3 * 3600.0, 3 * 3600.0], 1e-9, "stop")
+
+
+class _Floor(Field):
+    """The half-space z < 0: d = z, gradient up."""
+
+    body_name = "floor"
+
+    def _query(self, x, q):
+        return x[:, 2].clone(), torch.tensor([0.0, 0.0, 1.0]).expand(len(x), 3)
+
+
+class _ManyPoints(_PointRobot):
+    """A point robot whose one point counts ``copies`` times among the pushed points (an arm's points that meet
+    an obstacle together)."""
+
+    def __init__(self, copies: int):
+        self.copies = copies
+
+    def __call__(self, q):
+        position, jacobian = super().__call__(q)["point"]
+        return {"points": (position.expand(self.copies, 3), jacobian.expand(self.copies, 3, 3)),
+                "hand": (position, jacobian)}
+
+
+def _pressed_on_the_floor(implicit: bool, copies: int = 10, steps: int = 300) -> tuple[np.ndarray, list]:
+    """Heights (steps,) m of a point pulled down into the floor at 0.5 m/s and pushed up by ``copies`` points
+    (kappa 0.1 m, v_bar 3 m/s: a gain of copies * 30 / s, 5 per period at 60 Hz), and the steps' results."""
+    controller = Controller(_ManyPoints(copies), {"hand": "hand"}, [Obstacle("floor", _Floor(), "points", ())],
+                            -np.ones(3) * 9, np.ones(3) * 9, np.ones(3) * 100, RepulsionConfig(0.1, 3.0),
+                            pid=PIDConfig(max_speed=0.5), implicit=implicit)
+    q, heights, results = np.array([0.0, 0.0, 0.3]), [], []
+    for _ in range(steps):
+        result = controller.step(q, {"hand": np.array([0.0, 0.0, -5.0])})
+        q = q + result.qdot / 60
+        heights.append(q[2])
+        results.append(result)
+    return np.array(heights), results
+
+
+def test_the_implicit_step_rests_where_the_explicit_one_oscillates():
+    """Ten points pushed together at a gain of 5 per period: the explicit step overshoots the resting height
+    every time it comes near, and bounces by centimetres for good; the implicit one settles at the resting height,
+    where the pull of 0.5 m/s equals the pushes, 10 * 3 (1 - d / 0.1), and reports the gain 5."""
+    rest = 0.1 * (1 - 0.5 / 30)
+    explicit, _ = _pressed_on_the_floor(implicit=False)
+    assert np.ptp(explicit[-60:]) > 0.02 and np.abs(np.diff(explicit[-60:])).max() > 0.02, "it never settles"
+    implicit, results = _pressed_on_the_floor(implicit=True)
+    assert np.abs(implicit[-60:] - rest).max() < 1e-6
+    # no bounce: it enters kappa once, at most one period's pull (0.5 / 60 m) past the rest, and rises back to it
+    lowest = int(implicit.argmin())
+    assert implicit[lowest] > rest - 0.5 / 60 - 1e-6 and np.all(np.diff(implicit[lowest:]) > -1e-7)
+    assert results[-1].stiffness == pytest.approx(10 * 3.0 / 0.1 / 60, rel=1e-5)
+
+
+def test_the_implicit_step_is_the_explicit_one_where_nothing_is_pushed():
+    far, near = np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, 0.05])
+    for q, same in ((far, True), (near, False)):
+        explicit, implicit = (Controller(_ManyPoints(3), {"hand": "hand"}, [Obstacle("floor", _Floor(), "points", ())],
+                                         -np.ones(3) * 9, np.ones(3) * 9, np.ones(3) * 100, RepulsionConfig(0.1, 3.0),
+                                         implicit=flag).step(q, {"hand": np.array([0.3, 0.0, 0.3])})
+                              for flag in (False, True))
+        assert np.allclose(explicit.qdot, implicit.qdot) == same
+        assert sum(implicit.parts.values()) == pytest.approx(implicit.qdot / implicit.scale - implicit.residual)

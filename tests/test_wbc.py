@@ -8,7 +8,7 @@ import pytest
 from redsdf.cli import main
 from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.envs.wbc import HANDS, JOINTS, WholeBodyEnv, WholeBodyTaskConfig
-from redsdf.experiments.methods import METHODS, parse_method
+from redsdf.experiments.methods import METHODS, parse_method, resolved_methods
 from redsdf.experiments.runner import choose_presets
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, _setup, run_episode, run_experiment, summarise
 from conftest import markdown_rows
@@ -233,6 +233,8 @@ def test_a_margin_method_queries_its_obstacles_conservatively():
     plain, careful = builder.controller("redsdf-cautious"), builder.controller("redsdf-cautious+margin")
     assert [o.conservative for o in plain.obstacles] == [False, False]
     assert [o.conservative for o in careful.obstacles] == [True, True]
+    assert not careful.implicit and builder.controller("redsdf-cautious+margin+implicit").implicit
+    assert resolved_methods(["perlink-task+implicit"])["perlink-task+implicit"]["implicit"]
     margin = careful.obstacles[0].field.safety_margin
     assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
 

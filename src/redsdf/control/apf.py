@@ -72,6 +72,14 @@ def repulsive_velocity(distance: torch.Tensor, gradient: torch.Tensor, config: R
     return speed.unsqueeze(1) * gradient
 
 
+def repulsive_slope(distance: torch.Tensor, config: RepulsionConfig) -> torch.Tensor:
+    """(P,) 1/s: how fast the push's speed (``repulsive_velocity``) falls per metre of distance, at distances (P,)
+    metres; zero below contact (the speed is held there) and beyond kappa."""
+    inside = (distance > 0) & (distance < config.kappa)
+    slope = config.v_bar / config.kappa * (2 * (1 - distance / config.kappa) if config.profile == "smooth" else 1.0)
+    return torch.where(inside, slope, torch.zeros_like(distance))
+
+
 COMBINATIONS = ("mean", "active", "faded")  # how a point's pushes from several obstacles add up (Controller)
 LIMIT_MARGIN = 1e-3  # rad or m: a joint this close to a limit counts as at it (position control stops a few
 # micro-radians short, which would otherwise scale every joint's speed to almost nothing)
@@ -166,6 +174,8 @@ class ControlStep:
     # by term ("attraction" and each obstacle's push, weighted by joint speed): qdot = scale * sum + residual
     residual: np.ndarray | None = None  # (dof,) the rest: a joint held at its limit, the rate bound
     nearest_point: dict[str, int] = field(default_factory=dict)  # per obstacle, the point (of its group) nearest it
+    stiffness: float = 0.0  # the pushes' gain per period (``Controller._largest_gain``): above 2 the explicit step
+    # oscillates
 
 
 class Controller:
@@ -186,6 +196,13 @@ class Controller:
             to 0 at kappa, so that the divisor does not jump as an obstacle crosses kappa.
         max_acceleration, max_jerk: (dof,) or one value, rad/s^2 and rad/s^3 (m/s^2, m/s^3 for prismatic
             joints), or None: each joint's command changes from one step to the next by no more than they allow.
+        implicit: take the pushes' step implicitly (backward Euler): solve (I + dt H) qdot = u, u the paper's
+            command and H the pushes' stiffness in joint space (the sum over pushed points of
+            slope / divisor * W J^T g g^T J, W the speed weights, g the gradient). The paper's explicit step moves
+            each pushed point by dt times a stiffness that grows with the number of points pushed together; once
+            that passes 2 per period the distance alternates from step to step, growing (a period-2 oscillation,
+            as for the PID's kd). The implicit step has the same resting points (qdot = 0 where u = 0) and differs
+            from the explicit one only where points are pushed.
     """
 
     LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit. Position control carried
@@ -195,7 +212,8 @@ class Controller:
     def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
                  upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
                  pid: PIDConfig | None = None, dt: float = 1 / 60, weigh_by_speed: bool = True,
-                 combine: str = "mean", max_acceleration=None, max_jerk=None):
+                 combine: str = "mean", max_acceleration=None, max_jerk=None, implicit: bool = False):
+        self.implicit = implicit
         if combine not in COMBINATIONS:
             raise ValueError(f"combine must be one of {', '.join(COMBINATIONS)}, got '{combine}'")
         self.combine = combine
@@ -311,18 +329,23 @@ class Controller:
                 margin = float((distance - separation.robot_distance(robot_speed)).min())
                 speed_scale = min(speed_scale, separation.speed_scale(margin))
                 closing[obstacle.name] = float(person_speed.max())
-            pushes.setdefault(obstacle.points, []).append((obstacle.name, repulsive_velocity(distance, gradient,
-                                                                                             repulsion),
-                                                          self._counted(distance, repulsion.kappa)))
+            pushes.setdefault(obstacle.points, []).append(
+                (obstacle.name, repulsive_velocity(distance, gradient, repulsion),
+                 self._counted(distance, repulsion.kappa), repulsive_slope(distance, repulsion), gradient))
         distance_ms = (time.perf_counter() - query_start) * 1e3
         parts = {"attraction": self.weights * speed_scale * attraction}
+        stiffness = np.zeros((len(q), len(q)))  # H of ``implicit``, (dof, dof) 1/s
         for group, pushed in pushes.items():
             jacobian = points[group][1]  # (P, 3, dof)
             divisor = (torch.full((jacobian.shape[0],), float(len(pushed))) if self.combine == "mean"  # eq. 7
-                       else torch.stack([c for _, _, c in pushed]).sum(dim=0).clamp(min=1))  # (P,)
-            for name, velocity, _ in pushed:  # eq. 8: the sum of J_i^T x_i, obstacle by obstacle
+                       else torch.stack([p[2] for p in pushed]).sum(dim=0).clamp(min=1))  # (P,)
+            for name, velocity, _, slope, gradient in pushed:  # eq. 8: the sum of J_i^T x_i, obstacle by obstacle
                 share = torch.einsum("pkd,pk->d", jacobian, (velocity / divisor.unsqueeze(1)).double()).numpy()
                 parts[name] = parts.get(name, 0.0) + self.weights * share
+                stiffness += self._stiffness(jacobian, gradient, slope / divisor)
+        if self.implicit:
+            damped = np.linalg.inv(np.eye(len(q)) + self.dt * stiffness)  # each term through the same linear map
+            parts = {name: damped @ part for name, part in parts.items()}
         qdot = sum(parts.values())
         if not np.isfinite(qdot).all():
             raise ValueError("the joint velocity is not finite")
@@ -332,7 +355,19 @@ class Controller:
         return ControlStep(qdot, distance_ms=distance_ms, min_distance=min(nearest.values(), default=float("inf")),
                            scale=scale, obstacle_ms=obstacle_ms, nearest=nearest, speed_scale=speed_scale,
                            approach=closing, parts=parts, residual=qdot - scale * sum(parts.values()),
-                           nearest_point=nearest_point)
+                           nearest_point=nearest_point, stiffness=self._largest_gain(stiffness))
+
+    def _stiffness(self, jacobian: torch.Tensor, gradient: torch.Tensor, slope: torch.Tensor) -> np.ndarray:
+        """(dof, dof) 1/s: W J^T g slope g^T J summed over points, for Jacobians (P, 3, dof), gradients (P, 3)
+        and slopes (P,) 1/s: how fast the pushes' joint command falls per unit of joint motion."""
+        along = torch.einsum("pkd,pk->pd", jacobian, gradient.double())  # (P, dof): d(distance)/dq
+        return self.weights[:, None] * (along.T @ (slope.double().unsqueeze(1) * along)).numpy()
+
+    def _largest_gain(self, stiffness: np.ndarray) -> float:
+        """The largest eigenvalue of dt H (H = W A, similar to the symmetric W^1/2 A W^1/2): above 2, the explicit
+        step of the pushes diverges in a period-2 oscillation."""
+        root = np.sqrt(self.weights)
+        return float(self.dt * np.linalg.eigvalsh(root[:, None] * (stiffness / self.weights[:, None]) * root).max())
 
     def _read(self, obstacle: Obstacle, x: torch.Tensor, q_map, clearance, cutoff: float, q32: torch.Tensor,
               observed: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

@@ -173,12 +173,13 @@ class SharedWorkspaceControllers:
             obstacles.append(Obstacle("human", self.human_field(distance), "arm", repulsion=repulsion, moving=True,
                                       conservative="margin" in options,
                                       separation=self.separation if "speed" in options else None))
-        elif options:
-            raise ValueError(f"'{method}': no avoidance of the person takes no options")
+        elif options - {"implicit"}:
+            raise ValueError(f"'{method}': no avoidance of the person takes no options but +implicit")
         return Controller(self.kinematics, {HAND: "hand"}, obstacles, self.lower, self.upper, self.max_speed,
                           repulsion=repulsion or self._shaped(PRESETS["redsdf"]["task"]), pid=self.pid,
                           dt=self.env.config.dt, combine=self.shaping.combine,
-                          max_acceleration=self.shaping.max_acceleration, max_jerk=self.shaping.max_jerk)
+                          max_acceleration=self.shaping.max_acceleration, max_jerk=self.shaping.max_jerk,
+                          implicit="implicit" in options)
 
 
 @lru_cache(maxsize=2)
@@ -245,7 +246,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     strict, deep_collision = None, None
     deepest_allowed = run_on_depth(c)  # episodes run on past shallower contacts: both rules' counts
     smoothness = Smoothness(c.control_hz)
-    distance_ms, step_ms, nearest, errors, events = [], [], [], [], []
+    distance_ms, step_ms, nearest, errors, events, gains = [], [], [], [], [], []
     watch = _Events(controller, controllers.points["arm"].links)
 
     def outcome(contact: dict | None) -> dict:
@@ -274,6 +275,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         if trace:
             errors.append(error)
             nearest.append(command.min_distance)
+            gains.append(round(command.stiffness, 4))
             events.extend((step * c.dt, what) for what in watch(command))
         hit = result.collision
         if hit is not None and collision is None:  # the strict rule's end: the outcome as it stands now
@@ -296,7 +298,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         "fallbacks": fallback_steps, "clip_clamped": clamped.values, "slowed_steps": slowed,
     }
     if trace:
-        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "dt": c.dt,
+        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "dt": c.dt, "push_gain": gains,
                            "squared_acceleration": [round(v, 3) for _, v in smoothness.jumps],
                            "events": [[round(t, 4), what] for t, what in events]}
     return record

@@ -16,7 +16,8 @@ A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``)
 - ``none``: the PID alone.
 
 A learned distance's method may end in ``+margin`` (``redsdf-cautious+margin``): its queries are conservative, the
-model's measured safety margin subtracted (``Obstacle.conservative``). Beside a person (``experiments.hri``) a
+model's measured safety margin subtracted (``Obstacle.conservative``). Any method may end in ``+implicit``: the
+pushes' step is taken implicitly (``Controller.implicit``). Beside a person (``experiments.hri``) a
 method may end in ``+speed``: the person is kept at a protective separation distance that grows with its speed
 (``control.separation``).
 """
@@ -88,6 +89,8 @@ class CommandShaping:
 OPTIONS = {  # what a method name may end in, "+option" each
     "margin": "the learned field queried conservatively, its safety margin subtracted (Obstacle.conservative)",
     "speed": "a moving person kept at a protective separation distance by its speed (control.separation)",
+    "implicit": "the pushes' step taken implicitly, so that many points pushed at once do not oscillate "
+                "(Controller.implicit)",
 }
 
 
@@ -133,7 +136,8 @@ def resolved_methods(methods, parse: Callable = parse_method) -> dict[str, dict]
         distance, repulsion = parse(method)
         options = split_options(method)[1]
         resolved[method] = {"distance": distance, "repulsion": None if repulsion is None else asdict(repulsion),
-                            "conservative": "margin" in options, "speed_aware": "speed" in options}
+                            "conservative": "margin" in options, "speed_aware": "speed" in options,
+                            "implicit": "implicit" in options}
     return resolved
 
 
@@ -173,7 +177,8 @@ class WholeBodyControllers:
             repulsion = replace(repulsion, profile=shaping.profile)
         return Controller(kinematics, {side: f"{side}_hand" for side in HANDS}, obstacles, self.lower, self.upper,
                           self.max_speed, repulsion=repulsion, pid=self.pid, dt=self.dt, combine=shaping.combine,
-                          max_acceleration=shaping.max_acceleration, max_jerk=shaping.max_jerk)
+                          max_acceleration=shaping.max_acceleration, max_jerk=shaping.max_jerk,
+                          implicit="implicit" in options)
 
     def _obstacles_for(self, distance: str) -> tuple[dict, list[Obstacle]]:
         if distance not in self._obstacles:

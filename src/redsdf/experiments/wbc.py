@@ -99,7 +99,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
     held, still, reach_step, collision, deep_collision, strict, faults = 0, 0, None, None, None, None, []
     deepest_allowed = run_on_depth(c)  # episodes run on past shallower contacts: both rules' counts
     smoothness, steps = Smoothness(c.control_hz), 0
-    distance_ms, step_ms, nearest, errors, speeds = [], [], [], [], []
+    distance_ms, step_ms, nearest, errors, speeds, gains = [], [], [], [], [], []
 
     def outcome(contact: dict | None) -> dict:
         """What the episode's rule-dependent metrics are if it ends now, in ``contact`` (None: no contact)."""
@@ -126,6 +126,7 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
         if trace:
             errors.append([error[s] for s in HANDS])
             nearest.append(command.min_distance)
+            gains.append(round(command.stiffness, 4))
             speeds.append(float(np.abs(command.qdot).max()))
         if result.contacts and collision is None:  # the strict rule's end: the outcome as it stands now
             collision = contact_record("self", result.contacts[0], steps * c.dt)
@@ -145,7 +146,8 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
               "targets": {side: targets[side].tolist() for side in HANDS}}
     record[LENIENT] = lenient_outcome(outcome(deep_collision))  # as it ran on
     if trace:
-        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "max_speed": speeds, "dt": c.dt}
+        record["trace"] = {"hand_error_m": errors, "nearest_m": nearest, "max_speed": speeds, "dt": c.dt,
+                           "push_gain": gains}
     return record
 
 
