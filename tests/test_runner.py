@@ -90,3 +90,25 @@ def test_metrics_on_hand_computed_episodes():
     assert metrics["faults"] == 6 and metrics["fault_episodes"] == 2
     assert metrics["step_ms"] == 5.0 and metrics["step_ms_p95"] == 10.0, "medians over the episodes"
     assert metrics["step_ms_mean"][0] == 5.0
+
+
+def test_a_paired_comparison_judges_both_methods_on_the_same_seeds():
+    """A careful method finishes the hard seed 2 roughly, where the plain one collides: the table's means (each over
+    its own contact-free episodes) make it look rougher; on the seeds neither touched anything it is as smooth."""
+    from redsdf.experiments.runner import paired
+
+    def run(method, seed, smoothness, collision=False, reached=5):
+        return {"method": method, "seed": seed, "smoothness": smoothness, "collision": collision,
+                "targets_reached": reached}
+
+    episodes = [run("plain", 0, 1.0), run("plain", 1, 3.0), run("plain", 2, 0.5, collision=True, reached=1),
+                run("careful", 0, 1.0), run("careful", 1, 3.0), run("careful", 2, 50.0), run("careful", 3, 9.0)]
+    records = {(r["method"], r["seed"]): r for r in episodes}
+    row = paired(records, "plain", "careful")
+    assert row["seeds"] == 3 and row["free"] == 2, "seed 3 only one ran; seed 2 the plain method touched"
+    assert row["collisions"] == {"plain": 1, "careful": 0}
+    assert row["reached"]["plain"][0] == pytest.approx(11 / 3) and row["reached"]["careful"][0] == 5
+    assert row["smoothness"]["careful"][0] == 2.0 and row["ratio"] == 1.0 and row["median_ratio"] == 1.0
+    assert paired(records, "plain", "careful", seeds={0})["seeds"] == 1
+    with pytest.raises(InputError, match="no seed that both"):
+        paired(records, "plain", "careful", seeds={3})

@@ -218,6 +218,33 @@ def mean_ci(values) -> tuple[float, float]:
     return float(values.mean()), float(half)
 
 
+def paired(records: dict[tuple[str, int], dict], a: str, b: str, seeds: set[int] | None = None) -> dict:
+    """The comparison of methods a and b (names in ``records``, (method, seed) -> record) on the seeds both ran
+    (within ``seeds`` if given): "seeds", "collisions" and "reached" per method, and on the seeds neither
+    touched anything "free" (their count), "smoothness" per method (mean, half-width), "ratio" (B over A, of
+    the means) and "median_ratio" (of the per-seed ratios). A table's smoothness averages each method over its own
+    contact-free episodes; this one judges both on the same seeds."""
+    from redsdf.errors import InputError
+
+    ran = {method: {s for m, s in records if m == method} for method in (a, b)}
+    both = sorted(ran[a] & ran[b] & (ran[a] if seeds is None else seeds))
+    if not both:
+        raise InputError(f"no seed that both {a} and {b} ran")
+    row = {"seeds": len(both), "collisions": {}, "reached": {}, "smoothness": {}}
+    for method in (a, b):
+        runs = [records[(method, s)] for s in both]
+        row["collisions"][method] = sum(r["collision"] for r in runs)
+        row["reached"][method] = mean_ci([r["targets_reached"] if "targets_reached" in r else float(r["success"])
+                                          for r in runs])
+    free = [s for s in both if not records[(a, s)]["collision"] and not records[(b, s)]["collision"]]
+    row["free"] = len(free)
+    smooth = {m: np.array([records[(m, s)]["smoothness"] for s in free]) for m in (a, b)}
+    row["smoothness"] = {m: mean_ci(v) for m, v in smooth.items()}
+    row["ratio"] = float(smooth[b].mean() / smooth[a].mean()) if free else float("nan")
+    row["median_ratio"] = float(np.median(smooth[b] / smooth[a])) if free else float("nan")
+    return row
+
+
 def step_times(distance_ms: list[float], step_ms: list[float]) -> dict:
     """An episode's times per control step, ms, of the distance queries and of the whole step: the median, the
     mean (the paper reports means) and the 95th percentile of each."""

@@ -1,0 +1,92 @@
+"""Methods compared seed by seed: one method against another on the seeds both ran, smoothness on the seeds both
+finished without a contact.
+
+    python benchmarks/paired.py runs/hri26 [runs/hri28 ...] --pairs redsdf-task:redsdf-task+implicit [--episodes N]
+
+A table's smoothness is the mean over each method's own contact-free episodes, and methods that touch in
+different episodes are then averaged over different sets of seeds: a method that finishes the hard seeds is
+charged their avoidance, one that collides there is not. Here each pair is judged on the same seeds: for every
+pair A:B of ``--pairs``, the seeds both ran (the first N of the folder with ``--episodes``), each method's
+contacts (any depth) and targets reached (shared workspace) or success (whole body), and the smoothness of both
+on the seeds where neither touched anything: mean ± the half-width of a 95 % interval, the ratio of the means
+B / A and the median of the per-seed ratios. Several folders are read as one: runs of the same experiment (the
+same seeds and clips) at different commits or settings; a method comes from the first folder that holds it, or
+from the K-th (counted from 1) as METHOD@K (``perlink-task@1:perlink-task@2``). Each folder's code version is
+printed; whether a method's episodes reproduce across versions is for the caller to have checked
+(``benchmarks/same_episodes.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from redsdf.experiments.runner import EPISODES_FILE, paired, plus_minus, read_records
+
+
+def paired_table(folders: list[Path], pairs: list[tuple[str, str]], episodes: int | None = None) -> str:
+    """The markdown table of ``pairs`` (A, B) in the episodes of ``folders`` (see the module docstring)."""
+    held = [read_records(folder / EPISODES_FILE) for folder in folders]
+    records = {}
+    for name in {m for pair in pairs for m in pair}:
+        found = _episodes_of(name, held)
+        if not found:
+            raise SystemExit(f"no episodes of {name} in {', '.join(map(str, folders))}")
+        records.update({(name, seed): r for seed, r in found.items()})
+    first = min(s for _, s in records)
+    seeds = None if episodes is None else set(range(first, first + episodes))
+    kind = "targets" if any("targets_reached" in r for r in records.values()) else "success"
+    lines = [f"| A | B | seeds | # collisions A / B | {kind} A / B | seeds neither touched | smoothness A | "
+             "smoothness B | B / A (means) | B / A (median per seed) |", "|---|---|---:|---|---|---:|---|---|---:|---:|"]
+    for a, b in pairs:
+        r = paired(records, a, b, seeds)
+        lines.append(f"| {a} | {b} | {r['seeds']} | {r['collisions'][a]} / {r['collisions'][b]} | "
+                     f"{plus_minus(r['reached'][a])} / {plus_minus(r['reached'][b])} | {r['free']} | "
+                     f"{plus_minus(r['smoothness'][a])} | {plus_minus(r['smoothness'][b])} | {r['ratio']:.2f} | "
+                     f"{r['median_ratio']:.2f} |")
+    return "\n".join(lines)
+
+
+def _episodes_of(name: str, held: list[dict]) -> dict[int, dict]:
+    """Seed -> record of ``name``: METHOD from the first folder holding it, METHOD@K from the K-th (from 1)."""
+    method, _, index = name.rpartition("@")
+    if method and index.isdigit() and 1 <= int(index) <= len(held):
+        sources = [held[int(index) - 1]]
+    else:
+        method, sources = name, held
+    for records in sources:
+        found = {seed: r for (m, seed), r in records.items() if m == method}
+        if found:
+            return found
+    return {}
+
+
+def code_version(folder: Path) -> str:
+    """The code a run folder's episodes came from, as its set-up names it."""
+    code = json.loads((folder / "setup.json").read_text())["identity"]["code"]
+    return f"{folder}: redsdf {code['version']}, source {code['source_sha256']}"
+
+
+def _pair(text: str) -> tuple[str, str]:
+    a, sep, b = text.partition(":")
+    if not sep or not a or not b:
+        raise argparse.ArgumentTypeError(f"a pair is A:B, two method names, got '{text}'")
+    return a, b
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", type=Path, nargs="+")
+    parser.add_argument("--pairs", type=_pair, nargs="+", required=True)
+    parser.add_argument("--episodes", type=int)
+    args = parser.parse_args()
+    for folder in args.folders:
+        if not (folder / EPISODES_FILE).exists():
+            raise SystemExit(f"{folder} holds no {EPISODES_FILE}")
+        print(code_version(folder))
+    print(paired_table(args.folders, args.pairs, args.episodes))
+
+
+if __name__ == "__main__":
+    main()

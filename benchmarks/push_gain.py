@@ -1,0 +1,85 @@
+"""Where a reactive command shakes: the pushes' gain per control period against the command's jumps, for the
+traced episodes of a run (its first seed).
+
+    python benchmarks/push_gain.py runs/hri28 --methods redsdf-task redsdf-task+implicit --out docs/hri_push_gain.png \
+        [--window 20 26]
+
+For each method, over time: the smallest distance any point of interest read (metres), the largest eigenvalue of
+dt H (``ControlStep.stiffness``: the pushes' joint-space stiffness times the period; above 1 the paper's explicit
+step overshoots, the distance alternating about its rest, above 2 the alternation grows) and the squared joint acceleration of the command (the authors'
+smoothness before its mean). Needs episodes run since the gain is traced (``push_gain`` in the trace).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from redsdf.experiments.runner import EPISODES_FILE, read_records
+
+
+def traced(folder: Path, methods: list[str]) -> dict[str, dict]:
+    """The traced record of each method (its first seed's), SystemExit naming what is missing."""
+    records = read_records(folder / EPISODES_FILE)
+    found = {m: r for (m, _), r in sorted(records.items()) if "trace" in r and m in methods}
+    missing = [m for m in methods if m not in found or "push_gain" not in found[m]["trace"]]
+    if missing:
+        raise SystemExit(f"{folder}: no traced episode with the push gain of {', '.join(missing)}")
+    return found
+
+
+def plot(records: dict[str, dict], path: Path, window: tuple[float, float] | None = None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    for method, record in records.items():
+        trace = record["trace"]
+        t = (np.arange(len(trace["nearest_m"])) + 1) * trace["dt"]
+        jumps = np.asarray(trace["squared_acceleration"], dtype=float)
+        axes[0].plot(t, np.asarray(trace["nearest_m"]) * 100, linewidth=0.8, label=method)
+        axes[1].plot(t, trace["push_gain"], linewidth=0.8, label=method)
+        axes[2].semilogy(t[1:len(jumps) + 1], np.maximum(jumps, 1e-3), linewidth=0.7,
+                         label=f"{method}: smoothness {record['smoothness']:.0f}")
+    axes[1].axhline(1.0, color="grey", linestyle=":", linewidth=0.8, label="1: the explicit step overshoots")
+    axes[1].axhline(2.0, color="black", linestyle="--", linewidth=0.8, label="2: the explicit step diverges")
+    axes[0].set_ylabel("nearest (cm)")
+    axes[1].set_ylabel("push gain, dt H")
+    axes[2].set_ylabel("|d qdot / dt|^2")
+    axes[2].set_xlabel("time (s)")
+    seed = next(iter(records.values()))["seed"]
+    axes[0].set_title(f"seed {seed}: nearest distance, the pushes' gain per period, the command's jumps", fontsize=9)
+    for axis in axes:
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=7, loc="upper right")
+    if window:
+        axes[2].set_xlim(*window)
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(path.stem + ".part" + path.suffix)
+    figure.savefig(temporary, dpi=110)
+    plt.close(figure)
+    temporary.replace(path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", type=Path)
+    parser.add_argument("--methods", nargs="+", required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--window", type=float, nargs=2, metavar=("FROM_S", "TO_S"))
+    args = parser.parse_args()
+    records = traced(args.folder, args.methods)
+    plot(records, args.out, tuple(args.window) if args.window else None)
+    for method, record in records.items():
+        gain = np.asarray(record["trace"]["push_gain"])
+        print(f"{method}: push gain above 1 in {int((gain > 1).sum())} and above 2 in {int((gain > 2).sum())} of "
+              f"{len(gain)} steps, at most {gain.max():.2f}; smoothness {record['smoothness']:.1f}")
+
+
+if __name__ == "__main__":
+    main()
