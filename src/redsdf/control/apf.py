@@ -174,8 +174,8 @@ class ControlStep:
     # by term ("attraction" and each obstacle's push, weighted by joint speed): qdot = scale * sum + residual
     residual: np.ndarray | None = None  # (dof,) the rest: a joint held at its limit, the rate bound
     nearest_point: dict[str, int] = field(default_factory=dict)  # per obstacle, the point (of its group) nearest it
-    stiffness: float = 0.0  # the pushes' gain per period (``Controller._largest_gain``): above 2 the explicit step
-    # oscillates
+    stiffness: float = 0.0  # the pushes' gain per period (``Controller._largest_gain``): above 1 the explicit step
+    # overshoots, above 2 its overshoot grows
 
 
 class Controller:
@@ -199,10 +199,10 @@ class Controller:
         implicit: take the pushes' step implicitly (backward Euler): solve (I + dt H) qdot = u, u the paper's
             command and H the pushes' stiffness in joint space (the sum over pushed points of
             slope / divisor * W J^T g g^T J, W the speed weights, g the gradient). The paper's explicit step moves
-            each pushed point by dt times a stiffness that grows with the number of points pushed together; once
-            that passes 2 per period the distance alternates from step to step, growing (a period-2 oscillation,
-            as for the PID's kd). The implicit step has the same resting points (qdot = 0 where u = 0) and differs
-            from the explicit one only where points are pushed.
+            the pushed points by dt H per unit of distance, and H grows with the number of points pushed together;
+            once an eigenvalue of dt H passes 1 the step overshoots where push and pull balance and the distance
+            alternates from step to step, past 2 growing (as for the PID's kd). The implicit step has the same
+            resting points (qdot = 0 where u = 0) and is the explicit one where nothing is pushed.
     """
 
     LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit. Position control carried
@@ -364,8 +364,8 @@ class Controller:
         return self.weights[:, None] * (along.T @ (slope.double().unsqueeze(1) * along)).numpy()
 
     def _largest_gain(self, stiffness: np.ndarray) -> float:
-        """The largest eigenvalue of dt H (H = W A, similar to the symmetric W^1/2 A W^1/2): above 2, the explicit
-        step of the pushes diverges in a period-2 oscillation."""
+        """The largest eigenvalue of dt H (H = W A, similar to the symmetric W^1/2 A W^1/2): above 1 the explicit
+        step of the pushes overshoots, above 2 the overshoot grows from step to step."""
         root = np.sqrt(self.weights)
         return float(self.dt * np.linalg.eigvalsh(root[:, None] * (stiffness / self.weights[:, None]) * root).max())
 
