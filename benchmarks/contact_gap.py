@@ -31,21 +31,21 @@ from redsdf.experiments.methods import resolved_methods
 from redsdf.experiments.runner import EPISODES_FILE, read_records
 
 
+def link_points(body, poses: np.ndarray, link: str, samples: int) -> np.ndarray:
+    """(samples + V, 3) metres, world: seeded surface samples and the vertices of ``link``'s mesh at ``poses``
+    (L, 4, 4), the body's link poses."""
+    k = list(body.link_names).index(link)
+    mesh = body.links[k].as_mesh()
+    points, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
+    return np.concatenate([points, mesh.vertices]) @ poses[k, :3, :3].T + poses[k, :3, 3]
+
+
 def mesh_gap(body, q: np.ndarray, a: str, b: str, samples: int) -> float:
     """Metres between the meshes of links a and b of ``body`` at q (body dof,), from seeded surface samples of
     both; negative where they overlap."""
-    names = list(body.link_names)
-    poses = body.link_poses(q)[0]
-    gaps = []
-    for this, other in ((a, b), (b, a)):
-        k = names.index(this)
-        mesh = body.links[k].as_mesh()
-        points, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
-        local = np.concatenate([points, mesh.vertices])
-        x = local @ poses[k, :3, :3].T + poses[k, :3, 3]
-        distance, _, _ = body.exact.query(x, poses, np.array([names.index(other)]))
-        gaps.append(float(distance.min()))
-    return min(gaps)
+    names, poses = list(body.link_names), body.link_poses(q)[0]
+    return min(float(body.exact.query(link_points(body, poses, this, samples), poses,
+                                      np.array([names.index(other)]))[0].min()) for this, other in ((a, b), (b, a)))
 
 
 def table_gap(body, q: np.ndarray, link: str, table, samples: int) -> float:
@@ -53,11 +53,7 @@ def table_gap(body, q: np.ndarray, link: str, table, samples: int) -> float:
     where they overlap."""
     import torch
 
-    k = list(body.link_names).index(link)
-    pose = body.link_poses(q)[0][k]
-    mesh = body.links[k].as_mesh()
-    points, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
-    x = np.concatenate([points, mesh.vertices]) @ pose[:3, :3].T + pose[:3, 3]
+    x = link_points(body, body.link_poses(q)[0], link, samples)
     return float(table.distance(torch.as_tensor(x, dtype=torch.float32), np.zeros(0))[0].min())
 
 

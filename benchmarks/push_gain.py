@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from redsdf.atomic import atomic_path
 from redsdf.experiments.runner import EPISODES_FILE, read_records
 
 
@@ -60,10 +61,9 @@ def plot(records: dict[str, dict], path: Path, window: tuple[float, float] | Non
         axes[2].set_xlim(*window)
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(path.stem + ".part" + path.suffix)
-    figure.savefig(temporary, dpi=110)
+    with atomic_path(path) as temporary:
+        figure.savefig(temporary, dpi=110, format=path.suffix.lstrip("."))
     plt.close(figure)
-    temporary.replace(path)
 
 
 def main() -> None:

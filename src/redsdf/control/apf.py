@@ -334,7 +334,7 @@ class Controller:
                  self._counted(distance, repulsion.kappa), repulsive_slope(distance, repulsion), gradient))
         distance_ms = (time.perf_counter() - query_start) * 1e3
         parts = {"attraction": self.weights * speed_scale * attraction}
-        stiffness = np.zeros((len(q), len(q)))  # H of ``implicit``, (dof, dof) 1/s
+        stiffness = np.zeros((len(q), len(q)))  # H = W A of ``implicit``, (dof, dof) 1/s
         for group, pushed in pushes.items():
             jacobian = points[group][1]  # (P, 3, dof)
             divisor = (torch.full((jacobian.shape[0],), float(len(pushed))) if self.combine == "mean"  # eq. 7
@@ -342,8 +342,9 @@ class Controller:
             for name, velocity, _, slope, gradient in pushed:  # eq. 8: the sum of J_i^T x_i, obstacle by obstacle
                 share = torch.einsum("pkd,pk->d", jacobian, (velocity / divisor.unsqueeze(1)).double()).numpy()
                 parts[name] = parts.get(name, 0.0) + self.weights * share
-                stiffness += self._stiffness(jacobian, gradient, slope / divisor)
-        if self.implicit:
+                stiffness += self.weights[:, None] * self._stiffness(jacobian, gradient, slope / divisor)
+        pushed = bool(stiffness.any())  # else H = 0: the implicit step is the explicit one, and the gain 0
+        if self.implicit and pushed:
             damped = np.linalg.inv(np.eye(len(q)) + self.dt * stiffness)  # each term through the same linear map
             parts = {name: damped @ part for name, part in parts.items()}
         qdot = sum(parts.values())
@@ -355,19 +356,25 @@ class Controller:
         return ControlStep(qdot, distance_ms=distance_ms, min_distance=min(nearest.values(), default=float("inf")),
                            scale=scale, obstacle_ms=obstacle_ms, nearest=nearest, speed_scale=speed_scale,
                            approach=closing, parts=parts, residual=qdot - scale * sum(parts.values()),
-                           nearest_point=nearest_point, stiffness=self._largest_gain(stiffness))
+                           nearest_point=nearest_point,
+                           stiffness=self._largest_gain(stiffness / self.weights[:, None]) if pushed else 0.0)
 
-    def _stiffness(self, jacobian: torch.Tensor, gradient: torch.Tensor, slope: torch.Tensor) -> np.ndarray:
-        """(dof, dof) 1/s: W J^T g slope g^T J summed over points, for Jacobians (P, 3, dof), gradients (P, 3)
-        and slopes (P,) 1/s: how fast the pushes' joint command falls per unit of joint motion."""
-        along = torch.einsum("pkd,pk->pd", jacobian, gradient.double())  # (P, dof): d(distance)/dq
-        return self.weights[:, None] * (along.T @ (slope.double().unsqueeze(1) * along)).numpy()
+    @staticmethod
+    def _stiffness(jacobian: torch.Tensor, gradient: torch.Tensor, slope: torch.Tensor) -> np.ndarray | float:
+        """A = sum over points of J^T g slope g^T J, (dof, dof) 1/s, for Jacobians (P, 3, dof), gradients (P, 3)
+        and slopes (P,) 1/s (H = W A: how fast the pushes' joint command falls per unit of joint motion); 0.0
+        where no point is pushed, which is most steps."""
+        inside = slope > 0
+        if not inside.any():
+            return 0.0
+        along = torch.einsum("pkd,pk->pd", jacobian[inside], gradient[inside].double())  # d(distance)/dq
+        return (along.T @ (slope[inside].double().unsqueeze(1) * along)).numpy()
 
     def _largest_gain(self, stiffness: np.ndarray) -> float:
-        """The largest eigenvalue of dt H (H = W A, similar to the symmetric W^1/2 A W^1/2): above 1 the explicit
-        step of the pushes overshoots, above 2 the overshoot grows from step to step."""
+        """The largest eigenvalue of dt H for A = ``stiffness`` (H = W A, similar to the symmetric W^1/2 A W^1/2):
+        above 1 the explicit step of the pushes overshoots, above 2 the overshoot grows from step to step."""
         root = np.sqrt(self.weights)
-        return float(self.dt * np.linalg.eigvalsh(root[:, None] * (stiffness / self.weights[:, None]) * root).max())
+        return float(self.dt * np.linalg.eigvalsh(root[:, None] * stiffness * root).max())
 
     def _read(self, obstacle: Obstacle, x: torch.Tensor, q_map, clearance, cutoff: float, q32: torch.Tensor,
               observed: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
