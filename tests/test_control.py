@@ -170,6 +170,19 @@ def test_fail_safe_stops_on_nan_out_of_limit_q_and_a_failed_query(two_link, capl
     assert healthy.step(np.array([0.1, 0.1]), {"tip": np.array([np.nan, 0, 0])}).reason, "a NaN target"
 
 
+def test_a_joint_past_its_limit_by_a_period_of_motion_is_read_at_the_limit(two_link):
+    """A joint past its limit by what it moves in one period at its top speed (a motor's overshoot, a contact's
+    push) is read at the limit, not a fault; farther past is a fault."""
+    body, kinematics = two_link
+    lower, upper = body.limits[:, 0], body.limits[:, 1]
+    fast = Controller(kinematics, {"tip": "tip"}, [], lower, upper, np.array([1.0, 3.0]), dt=0.02)
+    assert_close(fast.limit_tolerance, [0.02, 0.06], 1e-12, "at least 0.02, else a period at top speed")
+    for past, faults in ((0.019, False), (0.059, False), (0.061, True)):
+        step = fast.step(np.array([0.1, upper[1] + past]), {"tip": np.zeros(3)})
+        assert bool(step.reason) == faults, f"joint 2 {past} rad past its limit: {step.reason or 'read at it'}"
+    assert fast.step(np.array([upper[0] + 0.021, 0.1]), {"tip": np.zeros(3)}).reason, "joint 1 moves 0.02 a period"
+
+
 def test_obstacle_joints_must_match_the_field():
     with pytest.raises(ValueError, match="one robot joint"):
         Controller(_PointRobot(), {}, [Obstacle("ball", Ball(), "point", ("x",))], -np.ones(3), np.ones(3),

@@ -63,7 +63,8 @@ def test_identity_follows_the_weights_of_the_models(tmp_path):
 
 def test_metrics_on_hand_computed_episodes():
     """Step times, contact counts and the shared metrics of three made-up episodes, computed by hand."""
-    from redsdf.experiments.runner import LENIENT, collision_counts, control_metrics, lenient_mean, mean_ci, step_times
+    from redsdf.experiments.runner import (LENIENT, collision_counts, control_metrics, lenient_mean, mean_ci,
+                                          plus_minus, step_times)
 
     times = step_times([1.0, 2.0, 3.0, 4.0, 100.0], [2.0, 2.0, 2.0, 2.0, 2.0])
     assert times["distance_ms"] == 3.0 and times["distance_ms_mean"] == 22.0
@@ -90,6 +91,7 @@ def test_metrics_on_hand_computed_episodes():
     assert metrics["faults"] == 6 and metrics["fault_episodes"] == 2
     assert metrics["step_ms"] == 5.0 and metrics["step_ms_p95"] == 10.0, "medians over the episodes"
     assert metrics["step_ms_mean"][0] == 5.0
+    assert plus_minus(control_metrics(records[2:4])["smoothness"]) == "-", "no collision-free episode: no number"
 
 
 def test_a_paired_comparison_judges_both_methods_on_the_same_seeds():

@@ -118,9 +118,11 @@ def test_every_method_parses_and_a_wrong_one_is_named():
     assert parse_method("exact:0.2:1.5")[1].kappa == 0.2
     with pytest.raises(ValueError, match="unknown method 'redsdf-fast'"):
         parse_method("redsdf-fast")
-    assert parse_method("redsdf-cautious+margin") == parse_method("redsdf-cautious")
-    with pytest.raises(ValueError, match="only a learned field"):
-        parse_method("spheres-task+margin")
+    for learned in ("redsdf-cautious", "perlink-task", "perlink:0.05:0.8"):
+        assert parse_method(learned + "+margin") == parse_method(learned)
+    for unlearned in ("spheres-task+margin", "exact:0.05:0.8+margin"):
+        with pytest.raises(ValueError, match="only a learned field"):
+            parse_method(unlearned)
 
 
 def _mean_and_interval(values) -> str:

@@ -205,9 +205,12 @@ class Controller:
             resting points (qdot = 0 where u = 0) and is the explicit one where nothing is pushed.
     """
 
-    LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit. Position control carried
+    LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit, and so is q within what
+    # the joint moves in one period at its top speed (``limit_tolerance``). Position control carried
     # arm_left_6_joint 1e-3 past its limit in a plain reaching episode, which a tolerance of 1e-3 turned into a fault
-    # that stopped the robot for good; a joint 1 degree past its limit is a motor overshoot, not a broken sensor
+    # that stopped the robot for good; a contact pressed it 0.020 rad past (1.76 rad/s moves it 0.029 rad in a
+    # period), which 0.02 alone turned into a fault holding the robot in the contact: an overshoot a motor or a
+    # push makes within a period is not a broken sensor, a reading beyond it is
 
     def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
                  upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
@@ -227,6 +230,8 @@ class Controller:
         self.joint_names = tuple(kinematics.joint_names)
         self.lower, self.upper, self.max_speed = (np.asarray(a, dtype=np.float64) for a in (lower, upper, max_speed))
         self.repulsion, self.dt = repulsion or RepulsionConfig(), dt
+        self.limit_tolerance = np.maximum(self.LIMIT_TOLERANCE, np.where(np.isfinite(self.max_speed),
+                                                                         self.max_speed * dt, 0.0))
         # J^T v weighted by each joint's share of the fastest joint's speed limit. Plain J^T gives TIAGo++'s torso
         # lift (0.07 m/s) as large a command as an arm joint (about 2 rad/s), so the one common factor of
         # rescale_to_limits would slow every joint to the torso's pace. A positive diagonal weight keeps each
@@ -296,7 +301,7 @@ class Controller:
     def _checked(self, q: np.ndarray) -> np.ndarray:
         if q.shape != (len(self.joint_names),) or not np.isfinite(q).all():
             raise ValueError(f"q must be {len(self.joint_names)} finite values, got {q}")
-        outside = (q < self.lower - self.LIMIT_TOLERANCE) | (q > self.upper + self.LIMIT_TOLERANCE)
+        outside = (q < self.lower - self.limit_tolerance) | (q > self.upper + self.limit_tolerance)
         if outside.any():
             k = int(np.flatnonzero(outside)[0])
             raise ValueError(f"q[{k}] = {q[k]:.4g} is outside the limits of {self.joint_names[k]} "

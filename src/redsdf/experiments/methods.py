@@ -15,7 +15,7 @@ A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``)
   field could at best give, at the cost of the meshes.
 - ``none``: the PID alone.
 
-A learned distance's method may end in ``+margin`` (``redsdf-cautious+margin``): its queries are conservative, the
+A learned distance's method (redsdf, perlink) may end in ``+margin`` (``perlink-task+margin``): its queries are conservative, the
 model's measured safety margin subtracted (``Obstacle.conservative``). Any method may end in ``+implicit``: the
 pushes' step is taken implicitly (``Controller.implicit``). Beside a person (``experiments.hri``) a
 method may end in ``+speed``: the person is kept at a protective separation distance that grows with its speed
@@ -35,6 +35,7 @@ from redsdf.envs.wbc import HANDS, JOINTS
 from redsdf.model.field import Field
 
 DISTANCES = ("redsdf", "perlink", "spheres", "authorspheres", "exact")
+LEARNED = ("redsdf", "perlink")  # the distances a network gives, each with its measured safety margin
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
 # Chosen by benchmarks/tune_wbc.py on 6 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
 # `choose_presets`, for velocity control, contacts at any depth, the fitted spheres and the simulation's convex
@@ -102,8 +103,8 @@ def split_options(method: str) -> tuple[str, frozenset[str]]:
     if unknown:
         raise ValueError(f"'{method}': unknown option '+{unknown[0]}'; options are "
                          f"{', '.join('+' + o for o in OPTIONS)}")
-    if "margin" in options and not base.startswith("redsdf"):
-        raise ValueError(f"'{method}': only a learned field (redsdf) has a safety margin to query by")
+    if "margin" in options and base.replace(":", "-").partition("-")[0] not in LEARNED:
+        raise ValueError(f"'{method}': only a learned field ({', '.join(LEARNED)}) has a safety margin to query by")
     return base, frozenset(options)
 
 

@@ -272,7 +272,9 @@ def control_metrics(records: list[dict]) -> dict:
 
 
 def plus_minus(value: tuple[float, float], digits: int = 2) -> str:
-    """A (mean, half-width) pair as "mean ± half-width"."""
+    """A (mean, half-width) pair as "mean ± half-width"; "-" for no values (``mean_ci``'s nan)."""
+    if np.isnan(value[0]):
+        return "-"
     return f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
 
 
