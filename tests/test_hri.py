@@ -131,6 +131,29 @@ def test_person_in_pybullet_follows_the_clip(clip_file, scripted_setup):
         assert_close(env.human.link_frame(link), expected[k], 1e-5, link)
 
 
+def test_an_interpolated_person_moves_every_control_step(clip_file):
+    """With ``interpolate_person`` the simulated person sits at the clip resampled to the control rate: a new pose
+    every step, halfway between the clip's frames on the steps that held the last frame before."""
+    from redsdf.envs.hri import SharedWorkspaceConfig, SharedWorkspaceEnv
+    from redsdf.motion import read_clip, resampled
+
+    env = SharedWorkspaceEnv(SharedWorkspaceConfig(episode_s=1.0, interpolate_person=True))
+    try:
+        clip = read_clip(clip_file)
+        env.reset(0, clip)
+        fine = resampled(clip, env.config.control_hz)
+        wrist = env.human_body.link_names.index("right_hand")
+        for step in range(1, 8):
+            env.step(np.zeros(8))
+            frame = fine.frame_at(env.time_s)
+            assert frame == step, "one resampled frame per control step"
+            expected = fine.root[frame].astype(np.float64) @ env.human_body.link_poses(
+                fine.q[frame].astype(np.float64))[0]
+            assert_close(env.human.link_frame("right_hand"), expected[wrist], 1e-5, f"step {step}")
+    finally:
+        env.close()
+
+
 def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
     """The same target with the person away and in the way: without avoidance of the person the hand reaches it in
     the first case and runs into the person's chest in the second; the hands-only baseline, whose spheres never

@@ -6,7 +6,8 @@ import trimesh
 
 from redsdf.errors import InputError
 from redsdf.geometry.articulated import load_articulated
-from redsdf.motion import Clip, PickPlaceConfig, PickPlaceGenerator, clip_poses, pose_limits, read_clip, write_clip
+from redsdf.motion import (Clip, PickPlaceConfig, PickPlaceGenerator, clip_poses, pose_limits, read_clip, resampled,
+                           write_clip)
 from redsdf.motion.amass import amass_clip
 from conftest import assert_close
 
@@ -34,6 +35,30 @@ def test_clip_round_trip(tmp_path, short_clip):
     assert back.frame_at(0.0) == 0 and back.frame_at(1.0 / clip.fps + 1e-6) == 1
     assert back.frame_at(clip.duration + 0.5 / clip.fps) == 0  # loops
     assert back.frame_at(clip.duration + 1.0, loop=False) == clip.frames - 1
+
+
+def test_a_resampled_clip_interpolates_between_its_frames():
+    """A 30 fps clip of a joint moving 0.03 rad a frame and a root turning 0.1 rad a frame about z while moving
+    1 cm a frame in x, played at 60 fps: halfway values between frames, the same duration, the last frame held."""
+    from scipy.spatial.transform import Rotation
+
+    frames = 10
+    root = np.repeat(np.eye(4)[None], frames, axis=0)
+    root[:, :3, :3] = Rotation.from_euler("z", 0.1 * np.arange(frames)[:, None]).as_matrix()
+    root[:, 0, 3] = 0.01 * np.arange(frames)
+    clip = Clip(30.0, ("a", "b"), np.stack([0.03 * np.arange(frames), np.full(frames, 0.5)], axis=1), root)
+    fine = resampled(clip, 60.0)
+    assert fine.fps == 60.0 and fine.frames == 2 * frames and fine.duration == clip.duration
+    k = np.arange(2 * frames - 1)  # the last frame (past the clip's last time) holds it
+    assert_close(fine.q[:-1, 0], 0.015 * k, 1e-6, "the joint halfway between frames")
+    assert_close(fine.q[:, 1], np.full(2 * frames, 0.5), 1e-7, "a joint at rest stays")
+    assert_close(fine.root[:-1, 0, 3], 0.005 * k, 1e-6, "the root's position")
+    turned = Rotation.from_matrix(fine.root[:-1, :3, :3].astype(np.float64)).as_euler("xyz")
+    assert_close(turned[:, 2], 0.05 * k, 1e-5, "the root's orientation, spherically")
+    assert_close(fine.q[-1], clip.q[-1], 0, "past the last frame's time the last frame is held")
+    assert_close(resampled(clip, 30.0).q, clip.q, 1e-7, "at its own rate the clip is unchanged")
+    with pytest.raises(InputError, match="positive frame rate"):
+        resampled(clip, 0.0)
 
 
 def test_bad_clips_are_refused(tmp_path, short_clip):

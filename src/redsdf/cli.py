@@ -416,7 +416,8 @@ def cmd_hri(args) -> None:
                                  max_acceleration=args.max_acceleration, max_jerk=args.max_jerk,
                                  task=SharedWorkspaceConfig(episode_s=args.episode_seconds, drive=args.drive,
                                                             human_height=args.height,
-                                                            contact_depth=args.contact_depth),
+                                                            contact_depth=args.contact_depth,
+                                                            interpolate_person=args.interpolate_person),
                                  **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
                            pictures=not args.no_pictures)
@@ -720,6 +721,8 @@ def build_parser() -> argparse.ArgumentParser:
     hr.add_argument("--drive", choices=DRIVES, default=SharedWorkspaceConfig.drive, help="how pybullet's motors "
                     "follow the command: velocity control (exactly), position targets with the velocity (1.2 times "
                     "it) or position targets alone (0.34 times it)")
+    hr.add_argument("--interpolate-person", action="store_true", help="pose the person at the control rate, "
+                    "interpolated between the clip's frames (default: each 30 Hz frame held, as the authors)")
     _add_command_shaping_options(hr, HriExperimentConfig)
     hr.add_argument("--workers", type=int, help="local processes (default: all cores)")
     hr.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")

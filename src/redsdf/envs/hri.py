@@ -3,7 +3,8 @@ while a person across the table does pick-and-place from a motion clip, paying t
 of the robot with the person, the table or itself ends the episode.
 
 The robot controls its torso lift and right arm (8 joints) at 60 Hz for 30 s; its left arm stays tucked. The
-person is posed every control step from the clip at the clip's own rate.
+person is posed every control step from the clip at the clip's own rate, or interpolated between its frames
+(``SharedWorkspaceConfig.interpolate_person``).
 """
 
 from __future__ import annotations
@@ -52,6 +53,9 @@ class SharedWorkspaceConfig(ControlLoopConfig):
     human_start_s: float = 0.0  # where in the clip an episode starts
     human_height: float | None = None  # metres: the person, the default human scaled (None: its own 1.787 m);
     # the clips are the default human's, played with the root's height scaled (``played_by``)
+    interpolate_person: bool = False  # pose the person at the control rate, interpolated between the clip's frames
+    # (``motion.clip.resampled``); False: each frame held until the next, as the authors replayed their 30 Hz clip,
+    # so that at 60 Hz the person moves in steps every other control period
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -98,7 +102,8 @@ class SharedWorkspaceEnv:
         self.robot = BulletRobot(self.body, JOINTS, dt=c.dt, substeps=c.substeps, collision=c.collision)
         self.exempt_at_start = self.robot.exempt_touching(self.start_q, self.held)
         self.table = self.robot.add_box(c.table_half_extents, c.table_centre)
-        self.person = ReplayedPerson(self.robot, self.human_body, loop=True)
+        self.person = ReplayedPerson(self.robot, self.human_body, loop=True,
+                                     fps=self.config.control_hz if self.config.interpolate_person else None)
         self.human = self.person.posed
         self.human.ignore(self.table)
         self.hand_frame = self.body.frame_offset(f"hand_{HAND}_grasping_frame")

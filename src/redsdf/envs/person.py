@@ -11,7 +11,7 @@ import numpy as np
 
 from redsdf.envs.bullet import BulletRobot, Contact, PosedBody
 from redsdf.geometry.articulated import ArticulatedBody
-from redsdf.motion.clip import Clip
+from redsdf.motion.clip import Clip, resampled
 
 
 def played_by(clip: Clip, human: ArticulatedBody) -> Clip:
@@ -43,10 +43,12 @@ class ReplayedPerson:
         sim: the robot's simulation.
         body: the person (the default human, or it at another size).
         loop: past the clip's end start it over (the shared workspace), else hold its last frame (the handover).
+        fps: play every clip resampled to this rate (``motion.clip.resampled``, frames per second); None: at its
+            own rate, each frame held until the next.
     """
 
-    def __init__(self, sim: BulletRobot, body: ArticulatedBody, loop: bool = True):
-        self.body, self.loop = body, loop
+    def __init__(self, sim: BulletRobot, body: ArticulatedBody, loop: bool = True, fps: float | None = None):
+        self.body, self.loop, self.fps = body, loop, fps
         self.posed: PosedBody = sim.add_posed_body(body)
         self.clip: Clip | None = None
         self.frame = 0
@@ -62,7 +64,8 @@ class ReplayedPerson:
         return self.frame / self.clip.fps
 
     def reset(self, clip: Clip) -> None:
-        self.clip = played_by(clip.for_body(self.body.joint_names), self.body)
+        clip = played_by(clip.for_body(self.body.joint_names), self.body)
+        self.clip = clip if self.fps is None else resampled(clip, self.fps)
         # every frame's link poses in one batch: the person is then only placed, step by step
         self._links = self.clip.root.astype(np.float64)[:, None] @ self.body.link_poses(self.clip.q)
 

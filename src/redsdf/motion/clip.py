@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +88,32 @@ class Clip:
                       else "the same joints in another order")
             raise InputError(f"the clip's joints are not the body's: {detail}")
         return self
+
+
+def resampled(clip: Clip, fps: float) -> Clip:
+    """``clip`` played at ``fps`` frames per second over the same duration: joint values and the root's position
+    interpolated linearly between the neighbouring frames, its orientation spherically; past the last frame's time
+    the last frame is held (as ``frame_at`` holds it). A clip recorded at 30 Hz and posed at a 60 Hz control rate
+    otherwise moves in steps every other period, which a controller reads as jumps of the person's distance.
+
+    Args:
+        clip: the motion at its own rate.
+        fps: the new rate, frames per second (> 0).
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    if not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"a clip needs a positive frame rate, got {fps}")
+    recorded = np.arange(clip.frames) / clip.fps
+    times = np.minimum(np.arange(max(int(round(clip.duration * fps)), 1)) / fps, recorded[-1])
+    q = np.stack([np.interp(times, recorded, column) for column in clip.q.T.astype(np.float64)], axis=1)
+    root = np.repeat(np.eye(4)[None], len(times), axis=0)
+    root[:, :3, 3] = np.stack([np.interp(times, recorded, column)
+                               for column in clip.root[:, :3, 3].T.astype(np.float64)], axis=1)
+    rotations = Rotation.from_matrix(clip.root[:, :3, :3].astype(np.float64))
+    root[:, :3, :3] = (Slerp(recorded, rotations)(times) if clip.frames > 1 else rotations[[0] * len(times)]
+                       ).as_matrix()
+    return replace(clip, fps=float(fps), q=q, root=root)
 
 
 class ClipClampedWarning(UserWarning):
