@@ -23,16 +23,19 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/redsdf fit table --out runs/table-minute --budget minute
 
-# The suite runs in four pytest processes of about 100 tests each: in one process, a native crash (segmentation
-# fault) came after about 320 tests, in whichever test ran then (twice in the whole-body tests, once in the
-# scaling tests), while every file passes in a shorter run; its cause is not yet found.
+# The suite runs in four pytest processes of about 100 tests each, two at a time (one per core; each one's output
+# printed whole when it ends): in one process, a native crash (segmentation fault) came after about 320 tests, in
+# whichever test ran then (twice in the whole-body tests, once in the scaling tests), while every file passes in a
+# shorter run; its cause is not yet found.
 TEST_FILES := $(sort $(wildcard tests/test_*.py))
+TEST_PARTS := 1,9 10,18 19,27 28,999
 
 test: $(STAMP)
-	$(BIN)/python -m pytest $(wordlist 1,9,$(TEST_FILES))
-	$(BIN)/python -m pytest $(wordlist 10,18,$(TEST_FILES))
-	$(BIN)/python -m pytest $(wordlist 19,27,$(TEST_FILES))
-	$(BIN)/python -m pytest $(wordlist 28,999,$(TEST_FILES))
+	$(MAKE) --no-print-directory -j2 -O $(addprefix test-part-,$(subst $(comma),-,$(TEST_PARTS)))
+
+comma := ,
+test-part-%: $(STAMP)
+	$(BIN)/python -m pytest -p no:cacheprovider $(wordlist $(word 1,$(subst -, ,$*)),$(word 2,$(subst -, ,$*)),$(TEST_FILES))
 
 bench: $(STAMP)
 	mkdir -p runs

@@ -22,7 +22,7 @@ import argparse
 import json
 from pathlib import Path
 
-from redsdf.experiments.runner import EPISODES_FILE, paired, plus_minus, read_records
+from redsdf.experiments.runner import EPISODES_FILE, episodes_of, paired, plus_minus, read_records
 
 
 def paired_table(folders: list[Path], pairs: list[tuple[str, str]], episodes: int | None = None) -> str:
@@ -30,7 +30,7 @@ def paired_table(folders: list[Path], pairs: list[tuple[str, str]], episodes: in
     held = [read_records(folder / EPISODES_FILE) for folder in folders]
     records = {}
     for name in {m for pair in pairs for m in pair}:
-        found = _episodes_of(name, held)
+        found = episodes_of(name, held)
         if not found:
             raise SystemExit(f"no episodes of {name} in {', '.join(map(str, folders))}")
         records.update({(name, seed): r for seed, r in found.items()})
@@ -46,20 +46,6 @@ def paired_table(folders: list[Path], pairs: list[tuple[str, str]], episodes: in
                      f"{plus_minus(r['smoothness'][a])} | {plus_minus(r['smoothness'][b])} | {r['ratio']:.2f} | "
                      f"{r['median_ratio']:.2f} |")
     return "\n".join(lines)
-
-
-def _episodes_of(name: str, held: list[dict]) -> dict[int, dict]:
-    """Seed -> record of ``name``: METHOD from the first folder holding it, METHOD@K from the K-th (from 1)."""
-    method, _, index = name.rpartition("@")
-    if method and index.isdigit() and 1 <= int(index) <= len(held):
-        sources = [held[int(index) - 1]]
-    else:
-        method, sources = name, held
-    for records in sources:
-        found = {seed: r for (m, seed), r in records.items() if m == method}
-        if found:
-            return found
-    return {}
 
 
 def code_version(folder: Path) -> str:

@@ -1,8 +1,11 @@
 """Where a reactive command shakes: the pushes' gain per control period against the command's jumps, for the
 traced episodes of a run (its first seed).
 
-    python benchmarks/push_gain.py runs/hri28 --methods redsdf-task redsdf-task+implicit --out docs/hri_push_gain.png \
-        [--window 20 26]
+    python benchmarks/push_gain.py runs/hri28 [runs/other ...] --methods redsdf-task redsdf-task+implicit \
+        --out docs/hri_push_gain.png [--window 20 26] [--labels "explicit" "implicit"]
+
+Several folders are read as one (runs of the same seeds at other settings): a method comes from the first folder
+holding it, or from the K-th (counted from 1) as METHOD@K; ``--labels`` names the lines (default: the methods).
 
 For each method, over time: the smallest distance any point of interest read (metres), the largest eigenvalue of
 dt H (``ControlStep.stiffness``: the pushes' joint-space stiffness times the period; above 1 the paper's explicit
@@ -18,34 +21,38 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.atomic import atomic_path
-from redsdf.experiments.runner import EPISODES_FILE, read_records
+from redsdf.experiments.runner import EPISODES_FILE, episodes_of, read_records
 
 
-def traced(folder: Path, methods: list[str]) -> dict[str, dict]:
-    """The traced record of each method (its first seed's), SystemExit naming what is missing."""
-    records = read_records(folder / EPISODES_FILE)
-    found = {m: r for (m, _), r in sorted(records.items()) if "trace" in r and m in methods}
-    missing = [m for m in methods if m not in found or "push_gain" not in found[m]["trace"]]
-    if missing:
-        raise SystemExit(f"{folder}: no traced episode with the push gain of {', '.join(missing)}")
+def traced(folders: list[Path], methods: list[str]) -> dict[str, dict]:
+    """The traced record of each method (its first seed's; METHOD@K from the K-th folder), SystemExit naming what
+    is missing."""
+    held = [read_records(folder / EPISODES_FILE) for folder in folders]
+    found = {}
+    for method in methods:
+        records = [r for _, r in sorted(episodes_of(method, held).items()) if "trace" in r]
+        if not records or "push_gain" not in records[0]["trace"]:
+            raise SystemExit(f"{', '.join(map(str, folders))}: no traced episode with the push gain of {method}")
+        found[method] = records[0]
     return found
 
 
-def plot(records: dict[str, dict], path: Path, window: tuple[float, float] | None = None) -> None:
+def plot(records: dict[str, dict], path: Path, window: tuple[float, float] | None = None,
+         labels: list[str] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
-    for method, record in records.items():
+    for record, label in zip(records.values(), labels or list(records)):
         trace = record["trace"]
         t = (np.arange(len(trace["nearest_m"])) + 1) * trace["dt"]
         jumps = np.asarray(trace["squared_acceleration"], dtype=float)
-        axes[0].plot(t, np.asarray(trace["nearest_m"]) * 100, linewidth=0.8, label=method)
-        axes[1].plot(t, trace["push_gain"], linewidth=0.8, label=method)
+        axes[0].plot(t, np.asarray(trace["nearest_m"]) * 100, linewidth=0.8, label=label)
+        axes[1].plot(t, trace["push_gain"], linewidth=0.8, label=label)
         axes[2].semilogy(t[1:len(jumps) + 1], np.maximum(jumps, 1e-3), linewidth=0.7,
-                         label=f"{method}: smoothness {record['smoothness']:.0f}")
+                         label=f"{label}: smoothness {record['smoothness']:.0f}")
     axes[1].axhline(1.0, color="grey", linestyle=":", linewidth=0.8, label="1: the explicit step overshoots")
     axes[1].axhline(2.0, color="black", linestyle="--", linewidth=0.8, label="2: the explicit step diverges")
     axes[0].set_ylabel("nearest (cm)")
@@ -68,13 +75,16 @@ def plot(records: dict[str, dict], path: Path, window: tuple[float, float] | Non
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folder", type=Path)
+    parser.add_argument("folders", type=Path, nargs="+")
     parser.add_argument("--methods", nargs="+", required=True)
+    parser.add_argument("--labels", nargs="+", help="one per method (default: the methods)")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--window", type=float, nargs=2, metavar=("FROM_S", "TO_S"))
     args = parser.parse_args()
-    records = traced(args.folder, args.methods)
-    plot(records, args.out, tuple(args.window) if args.window else None)
+    if args.labels and len(args.labels) != len(args.methods):
+        raise SystemExit(f"--labels: one per method ({len(args.methods)}), got {len(args.labels)}")
+    records = traced(args.folders, args.methods)
+    plot(records, args.out, tuple(args.window) if args.window else None, args.labels)
     for method, record in records.items():
         gain = np.asarray(record["trace"]["push_gain"])
         print(f"{method}: push gain above 1 in {int((gain > 1).sum())} and above 2 in {int((gain > 2).sum())} of "

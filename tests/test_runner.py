@@ -114,3 +114,14 @@ def test_a_paired_comparison_judges_both_methods_on_the_same_seeds():
     assert paired(records, "plain", "careful", seeds={0})["seeds"] == 1
     with pytest.raises(InputError, match="no seed that both"):
         paired(records, "plain", "careful", seeds={3})
+
+
+def test_a_method_is_found_in_the_first_folder_holding_it_or_in_the_one_named():
+    from redsdf.experiments.runner import episodes_of
+
+    before = {("a", 0): {"v": 1}, ("a", 1): {"v": 2}}
+    after = {("a", 0): {"v": 3}, ("b", 0): {"v": 4}}
+    assert episodes_of("a", [before, after]) == {0: {"v": 1}, 1: {"v": 2}}, "the first folder holding it"
+    assert episodes_of("a@2", [before, after]) == {0: {"v": 3}}, "METHOD@K: the K-th folder, from 1"
+    assert episodes_of("b", [before, after]) == {0: {"v": 4}}
+    assert episodes_of("b@1", [before, after]) == {} and episodes_of("c", [before, after]) == {}

@@ -209,6 +209,21 @@ def read_records(path: Path) -> dict[tuple[str, int], dict]:
     return records
 
 
+def episodes_of(name: str, held: list[dict[tuple[str, int], dict]]) -> dict[int, dict]:
+    """Seed -> record of method ``name`` among several run folders' records (``read_records`` each, in order):
+    METHOD from the first folder holding it, METHOD@K from the K-th (counted from 1); {} where none does."""
+    method, _, index = name.rpartition("@")
+    if method and index.isdigit() and 1 <= int(index) <= len(held):
+        sources = [held[int(index) - 1]]
+    else:
+        method, sources = name, held
+    for records in sources:
+        found = {seed: r for (m, seed), r in records.items() if m == method}
+        if found:
+            return found
+    return {}
+
+
 def mean_ci(values) -> tuple[float, float]:
     """Mean and half-width of its 95 % confidence interval (normal approximation); nan for no values."""
     values = np.asarray(values, dtype=float)
