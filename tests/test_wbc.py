@@ -239,6 +239,9 @@ def test_a_margin_method_queries_its_obstacles_conservatively():
     assert resolved_methods(["perlink-task+implicit"])["perlink-task+implicit"]["implicit"]
     margin = careful.obstacles[0].field.safety_margin
     assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
+    per_link = builder.controller("perlink-task+margin")
+    assert [o.conservative for o in per_link.obstacles] == [True, True], "the per-link field has a margin too"
+    assert per_link.obstacles[0].field.safety_margin > 0
 
 
 REACH_S = 2.0
