@@ -31,7 +31,7 @@ TEST_FILES := $(sort $(wildcard tests/test_*.py))
 TEST_PARTS := 1,9 10,18 19,27 28,999
 
 test: $(STAMP)
-	$(MAKE) --no-print-directory -j2 -O $(addprefix test-part-,$(subst $(comma),-,$(TEST_PARTS)))
+	$(MAKE) --no-print-directory -j2 -O -k $(addprefix test-part-,$(subst $(comma),-,$(TEST_PARTS)))
 
 comma := ,
 test-part-%: $(STAMP)
