@@ -281,5 +281,10 @@ def test_hri_command_end_to_end(tmp_path, capsys, scripted_clips, human_joints):
                                                                  "targets_reached"]
     for name in ("targets.png", "scene_level_set.png", "episode_strip.png"):
         assert (out / name).stat().st_size > 10_000, name
+    capsys.readouterr()
+    interpolated = main(["hri", "--episodes", "2", "--methods", "none", "--episode-seconds", str(SHORT_S), "--clips",
+                         str(clips), "--out", str(out), "--workers", "1", "--quiet", "--interpolate-person"])
+    assert interpolated == 2 and "another set-up (task differ" in capsys.readouterr().err, \
+        "the person interpolated is another task: its episodes do not join the held ones"
     assert main(["hri", "--episodes", "1", "--methods", "bogus", "--out", str(tmp_path / "bad")]) == 2
     assert main(["hri", "--episodes", "1", "--clips", str(tmp_path / "nothing"), "--out", str(tmp_path / "b")]) == 2
