@@ -28,14 +28,14 @@ demo: $(STAMP)
 # whichever test ran then (twice in the whole-body tests, once in the scaling tests), while every file passes in a
 # shorter run; its cause is not yet found.
 TEST_FILES := $(sort $(wildcard tests/test_*.py))
-TEST_PARTS := 1,9 10,18 19,27 28,999
+# FIRST-LAST: the test files of each process, by position in TEST_FILES
+TEST_PARTS := 1-9 10-18 19-27 28-999
 
 test: $(STAMP)
-	$(MAKE) --no-print-directory -j2 -O -k $(addprefix test-part-,$(subst $(comma),-,$(TEST_PARTS)))
+	$(MAKE) --no-print-directory -j2 -O -k $(addprefix test-part-,$(TEST_PARTS))
 
-comma := ,
 test-part-%: $(STAMP)
-	$(BIN)/python -m pytest -p no:cacheprovider $(wordlist $(word 1,$(subst -, ,$*)),$(word 2,$(subst -, ,$*)),$(TEST_FILES))
+	$(BIN)/python -m pytest -p no:cacheprovider $(wordlist $(firstword $(subst -, ,$*)),$(lastword $(subst -, ,$*)),$(TEST_FILES))
 
 bench: $(STAMP)
 	mkdir -p runs

@@ -15,8 +15,8 @@ A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``)
   field could at best give, at the cost of the meshes.
 - ``none``: the PID alone.
 
-A learned distance's method (redsdf, perlink) may end in ``+margin`` (``perlink-task+margin``): its queries are conservative, the
-model's measured safety margin subtracted (``Obstacle.conservative``). Any method may end in ``+implicit``: the
+A learned distance's method (redsdf, perlink) may end in ``+margin`` (``perlink-task+margin``): its queries are
+conservative, the model's measured safety margin subtracted (``Obstacle.conservative``). Any method may end in ``+implicit``: the
 pushes' step is taken implicitly (``Controller.implicit``). Beside a person (``experiments.hri``) a
 method may end in ``+speed``: the person is kept at a protective separation distance that grows with its speed
 (``control.separation``).
@@ -24,6 +24,7 @@ method may end in ``+speed``: the person is kept at a protective separation dist
 
 from __future__ import annotations
 
+import re
 from dataclasses import asdict, dataclass, replace
 from typing import Callable
 
@@ -103,7 +104,7 @@ def split_options(method: str) -> tuple[str, frozenset[str]]:
     if unknown:
         raise ValueError(f"'{method}': unknown option '+{unknown[0]}'; options are "
                          f"{', '.join('+' + o for o in OPTIONS)}")
-    if "margin" in options and base.replace(":", "-").partition("-")[0] not in LEARNED:
+    if "margin" in options and re.split("[-:]", base)[0] not in LEARNED:  # DISTANCE-PRESET or DISTANCE:KAPPA:V_BAR
         raise ValueError(f"'{method}': only a learned field ({', '.join(LEARNED)}) has a safety margin to query by")
     return base, frozenset(options)
 

@@ -106,14 +106,16 @@ def resampled(clip: Clip, fps: float) -> Clip:
         raise InputError(f"a clip needs a positive frame rate, got {fps}")
     recorded = np.arange(clip.frames) / clip.fps
     times = np.minimum(np.arange(max(int(round(clip.duration * fps)), 1)) / fps, recorded[-1])
-    q = np.stack([np.interp(times, recorded, column) for column in clip.q.T.astype(np.float64)], axis=1)
+
+    def between(values: np.ndarray) -> np.ndarray:  # (frames, K) -> (len(times), K), linearly
+        return np.stack([np.interp(times, recorded, column) for column in values.T.astype(np.float64)], axis=1)
+
     root = np.repeat(np.eye(4)[None], len(times), axis=0)
-    root[:, :3, 3] = np.stack([np.interp(times, recorded, column)
-                               for column in clip.root[:, :3, 3].T.astype(np.float64)], axis=1)
+    root[:, :3, 3] = between(clip.root[:, :3, 3])
     rotations = Rotation.from_matrix(clip.root[:, :3, :3].astype(np.float64))
     root[:, :3, :3] = (Slerp(recorded, rotations)(times) if clip.frames > 1 else rotations[[0] * len(times)]
                        ).as_matrix()
-    return replace(clip, fps=float(fps), q=q, root=root)
+    return replace(clip, fps=float(fps), q=between(clip.q), root=root)
 
 
 class ClipClampedWarning(UserWarning):
