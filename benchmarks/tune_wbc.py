@@ -5,16 +5,21 @@
 Runs every (kappa, v_bar) of the grid below for the single-network (redsdf), per-link (perlink) and fitted-sphere
 (spheres) distance models on the same seeded targets, prints the table, and the settings `choose_presets` picks:
 "task" the most successful, "cautious" the most successful among those with the fewest collisions (contacts at any
-depth). The exact distance takes redsdf's presets, the authors' spheres the fitted spheres'. Resumable: rerun the
-same command to finish.
+depth), both among the settings whose push at contact (v_bar) is at least the PID's cap (2 m/s): a weaker push lets
+a hand driven at the cap into the other hand or the body. The exact distance takes the per-link presets, the
+authors' spheres the fitted spheres'. Resumable: rerun the same command to finish. With ``--picks-only`` it runs
+nothing and picks from the episodes the folder holds (each setting's first ``--episodes`` seeds, or all it has),
+whatever code ran them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
-from redsdf.experiments.runner import choose_presets
+from redsdf.control.apf import PIDConfig
+from redsdf.experiments.runner import EPISODES_FILE, choose_presets, read_records
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, format_table, run_experiment, summarise
 
 LEARNED = [(k, v) for k in (0.05, 0.08, 0.12) for v in (0.8, 2.0)]
@@ -27,12 +32,20 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--workers", type=int)
+    parser.add_argument("--picks-only", action="store_true", help="run nothing: pick from the folder's episodes")
     args = parser.parse_args()
     methods = tuple(f"{d}:{k}:{v}" for d, grid in GRID.items() for k, v in grid)
-    config = WholeBodyExperimentConfig(episodes=args.episodes, methods=methods, seed=args.seed)
-    summary = summarise(run_experiment(config, args.out, workers=args.workers))
+    if args.picks_only:
+        held = read_records(Path(args.out) / EPISODES_FILE).values()
+        records = [r for r in held if r["method"] in methods and r["seed"] < args.seed + args.episodes]
+        if not records:
+            parser.error(f"{args.out} holds no tuning episodes")
+        summary = summarise(records)
+    else:
+        config = WholeBodyExperimentConfig(episodes=args.episodes, methods=methods, seed=args.seed)
+        summary = summarise(run_experiment(config, args.out, workers=args.workers))
     print(format_table(summary))
-    print(json.dumps(choose_presets(summary), indent=1))
+    print(json.dumps(choose_presets(summary, holding_speed=PIDConfig().max_speed), indent=1))
 
 
 if __name__ == "__main__":

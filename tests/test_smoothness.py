@@ -174,3 +174,27 @@ def test_the_implicit_step_is_the_explicit_one_where_nothing_is_pushed():
                               for flag in (False, True))
         assert np.allclose(explicit.qdot, implicit.qdot) == same
         assert sum(implicit.parts.values()) == pytest.approx(implicit.qdot / implicit.scale - implicit.residual)
+
+
+def _held_short_of_the_floor(hold_integral: bool, steps: int = 600) -> np.ndarray:
+    """Heights (steps,) m of a point pulled to a target 2 cm inside the floor (kappa 0.1 m, v_bar 1 m/s; the PID
+    capped at 2 m/s, as the whole-body one), over 10 s."""
+    controller = Controller(_ManyPoints(1), {"hand": "hand"}, [Obstacle("floor", _Floor(), "points", ())],
+                            -np.ones(3) * 9, np.ones(3) * 9, np.ones(3) * 100, RepulsionConfig(0.1, 1.0),
+                            pid=PIDConfig(max_speed=2.0), hold_integral=hold_integral)
+    q, heights = np.array([0.0, 0.0, 0.3]), []
+    for _ in range(steps):
+        q = q + controller.step(q, {"hand": np.array([0.0, 0.0, -0.02])}).qdot / 60
+        heights.append(q[2])
+    return np.array(heights)
+
+
+def test_a_held_integral_keeps_a_blocked_hand_off_the_obstacle():
+    """The paper's PID winds its integral up while the push holds the point short of its target, until the pull
+    outgrows the push (capped at v_bar at contact) and presses the point into the floor; held while the push
+    drives the point back, the integral stays put and the point rests where the proportional pull, 20 (d + 0.02),
+    meets the push, 1 - d / 0.1: d = 2 cm."""
+    wound_up = _held_short_of_the_floor(hold_integral=False)
+    assert wound_up[-1] < 0, "the paper's integral should press the point in"
+    held = _held_short_of_the_floor(hold_integral=True)
+    assert held.min() > 0.015 and abs(held[-1] - 0.02) < 2e-3 and np.ptp(held[-60:]) < 1e-6

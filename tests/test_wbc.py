@@ -110,6 +110,10 @@ def test_summary_and_preset_choice_follow_their_definitions():
     assert choose_presets(summary) == {"redsdf": {"task": "redsdf:0.1:1", "cautious": "redsdf:0.3:1"}}
     weaker = summarise(records + [record("redsdf:0.05:1", False, False, 0.2, 1.0)])
     assert choose_presets(weaker)["redsdf"]["cautious"] == "redsdf:0.3:1", "cautious repels at least as strongly"
+    faster = summarise(records + [record("redsdf:0.3:2", True, False, 0.01, 9.0)])
+    assert choose_presets(faster, holding_speed=2.0) == {"redsdf": {"task": "redsdf:0.3:2", "cautious": "redsdf:0.3:2"}}
+    with pytest.raises(ValueError, match="no redsdf setting pushes at 3"):
+        choose_presets(faster, holding_speed=3.0)
 
 
 def test_every_method_parses_and_a_wrong_one_is_named():
@@ -239,9 +243,23 @@ def test_a_margin_method_queries_its_obstacles_conservatively():
     assert resolved_methods(["perlink-task+implicit"])["perlink-task+implicit"]["implicit"]
     margin = careful.obstacles[0].field.safety_margin
     assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
+    assert not careful.hold_integral and builder.controller("perlink-task+antiwindup").hold_integral
+    assert resolved_methods(["none+antiwindup"])["none+antiwindup"]["antiwindup"]
     per_link = builder.controller("perlink-task+margin")
     assert [o.conservative for o in per_link.obstacles] == [True, True], "the per-link field has a margin too"
     assert per_link.obstacles[0].field.safety_margin > 0
+
+
+def test_a_push_weaker_than_the_pids_cap_lets_the_hands_meet():
+    """Targets 3 cm either side of the middle plane, closer than the palms are wide: the PID drives each hand at
+    its cap, 2 m/s, and a push of 0.8 m/s at contact cannot hold it, the palms touch in the approach; a push of
+    2 m/s keeps them apart (why the presets push at least at the PID's cap)."""
+    setup = _scripted(0.5, 0.6, 0.03, 0.75, model="tiago-self-links")
+    weak = run_episode(setup, "perlink:0.05:0.8", 0)
+    assert weak["collision"] and weak["collision_detail"]["robot_moving"], weak["collision_detail"]
+    assert weak["collision_detail"]["links"] == ["hand_left_palm_link", "hand_right_palm_link"]
+    assert weak["collision_detail"]["time_s"] < 0.25
+    assert not run_episode(setup, "perlink:0.05:2.0", 0)["collision"]
 
 
 REACH_S = 2.0

@@ -114,8 +114,9 @@ class PID:
         self.integral = np.zeros(3)
         self.previous: np.ndarray | None = None
 
-    def __call__(self, error: np.ndarray, dt: float) -> np.ndarray:
-        """Velocity (3,) m/s towards the target for the position error (3,) metres, target minus hand."""
+    def __call__(self, error: np.ndarray, dt: float, integrate: bool = True) -> np.ndarray:
+        """Velocity (3,) m/s towards the target for the position error (3,) metres, target minus hand; the integral
+        takes this error in only if ``integrate``."""
         c = self.config
         derivative = np.zeros(3) if self.previous is None else (error - self.previous) / dt
         self.previous = error
@@ -123,7 +124,8 @@ class PID:
         norm = np.linalg.norm(command)
         if norm > c.max_speed:  # saturated: cap the norm, and do not wind the integral up
             return command * (c.max_speed / norm)
-        self.integral += error * dt
+        if integrate:
+            self.integral += error * dt
         return command
 
 
@@ -203,6 +205,11 @@ class Controller:
             once an eigenvalue of dt H passes 1 the step overshoots where push and pull balance and the distance
             alternates from step to step, past 2 growing (as for the PID's kd). The implicit step has the same
             resting points (qdot = 0 where u = 0) and is the explicit one where nothing is pushed.
+        hold_integral: a hand's PID integral stops growing while the pushes drive that hand back against its
+            attraction (conditional integration, against wind-up). The paper's PID integrates always: a hand held
+            short of its target by a push winds its integral up until the attraction outgrows the push, whose
+            speed is capped at v_bar at contact, and presses the hand into the obstacle (the whole-body task
+            preset's v_bar of 0.8 m/s against the PID's 2 m/s). The decision uses the last step's pushes.
     """
 
     LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit, and so is q within what
@@ -215,8 +222,10 @@ class Controller:
     def __init__(self, kinematics, hands: dict[str, str], obstacles: list[Obstacle], lower: np.ndarray,
                  upper: np.ndarray, max_speed: np.ndarray, repulsion: RepulsionConfig | None = None,
                  pid: PIDConfig | None = None, dt: float = 1 / 60, weigh_by_speed: bool = True,
-                 combine: str = "mean", max_acceleration=None, max_jerk=None, implicit: bool = False):
-        self.implicit = implicit
+                 combine: str = "mean", max_acceleration=None, max_jerk=None, implicit: bool = False,
+                 hold_integral: bool = False):
+        self.implicit, self.hold_integral = implicit, hold_integral
+        self._driven_back: dict[str, bool] = {}  # hand -> the last step's pushes drove it back (``hold_integral``)
         if combine not in COMBINATIONS:
             raise ValueError(f"combine must be one of {', '.join(COMBINATIONS)}, got '{combine}'")
         self.combine = combine
@@ -268,6 +277,7 @@ class Controller:
         last commands that the rate bound keeps (a robot at rest)."""
         for pid in self.pids.values():
             pid.reset()
+        self._driven_back = {}
         if not pids_only:
             self._history = (np.zeros(len(self.joint_names)), np.zeros(len(self.joint_names)))
 
@@ -311,10 +321,13 @@ class Controller:
     def _step(self, q: np.ndarray, targets: dict[str, np.ndarray], observed: dict) -> ControlStep:
         points = self.kinematics(q)
         attraction = np.zeros(len(q))
+        pulls = {}  # hand -> (its PID's velocity (3,) m/s, its Jacobian (3, dof))
         for hand, group in self.hands.items():
             position, jacobian = points[group]
-            velocity = self.pids[hand](np.asarray(targets[hand], dtype=np.float64) - position[0].numpy(), self.dt)
-            attraction += jacobian[0].numpy().T @ velocity
+            velocity = self.pids[hand](np.asarray(targets[hand], dtype=np.float64) - position[0].numpy(), self.dt,
+                                       integrate=not self._driven_back.get(hand, False))
+            pulls[hand] = velocity, jacobian[0].numpy()
+            attraction += pulls[hand][1].T @ velocity
         query_start = time.perf_counter()
         pushes: dict[str, list[tuple[str, torch.Tensor, torch.Tensor]]] = {}
         obstacle_ms, nearest, nearest_point, closing, speed_scale = {}, {}, {}, {}, 1.0
@@ -353,6 +366,10 @@ class Controller:
             damped = np.linalg.inv(np.eye(len(q)) + self.dt * stiffness)  # each term through the same linear map
             parts = {name: damped @ part for name, part in parts.items()}
         qdot = sum(parts.values())
+        if self.hold_integral:
+            pushing = qdot - parts["attraction"]  # (dof,) the pushes' share of the command
+            self._driven_back = {hand: float((jacobian @ pushing) @ velocity) < 0 for hand, (velocity, jacobian)
+                          in pulls.items()}
         if not np.isfinite(qdot).all():
             raise ValueError("the joint velocity is not finite")
         qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)

@@ -28,7 +28,7 @@ from redsdf.control.poi import PointKinematics, PointsOfInterest, on_links
 from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, SharedWorkspaceEnv
 from redsdf.experiments.methods import PERSON_LINKS, CommandShaping, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
-from redsdf.experiments.methods import CAUTIOUS_PERLINK, resolved_methods
+from redsdf.experiments.methods import TASK_PERLINK, resolved_methods
 from redsdf.experiments.runner import (LENIENT, check_exempt_pairs, collision_counts, collision_rows,
                                       contact_kinds, contact_record, control_metrics, control_rows, exempt_pairs,
                                       identity, lenient_mean, lenient_outcome, markdown_table, mean_ci,
@@ -48,7 +48,8 @@ PRESETS: dict[str, dict[str, RepulsionConfig]] = {
     "redsdf": {"task": RepulsionConfig(kappa=0.10, v_bar=3.0), "cautious": RepulsionConfig(kappa=0.15, v_bar=3.0)},
 }
 TABLE_REPULSION = RepulsionConfig(kappa=0.05, v_bar=1.5)  # the authors' table field
-SELF_REPULSION = CAUTIOUS_PERLINK  # the per-link self-collision model's cautious whole-body preset
+SELF_REPULSION = TASK_PERLINK  # the per-link self-collision model's whole-body task preset (0.05 m, 2 m/s; the
+# cautious one before the whole-body presets were retuned to push at least at the PID's cap)
 METHODS = ("none",) + tuple(f"{d}-{p}" for p in ("task", "cautious") for d in DISTANCES)
 TABLE_METHODS = ("none", "hands-task", "redsdf-task", "hands-cautious", "redsdf-cautious")  # the paper's order
 HAND_RADIUS = 0.07  # metres: the authors' hand spheres
@@ -173,13 +174,13 @@ class SharedWorkspaceControllers:
             obstacles.append(Obstacle("human", self.human_field(distance), "arm", repulsion=repulsion, moving=True,
                                       conservative="margin" in options,
                                       separation=self.separation if "speed" in options else None))
-        elif options - {"implicit"}:
-            raise ValueError(f"'{method}': no avoidance of the person takes no options but +implicit")
+        elif options - {"implicit", "antiwindup"}:
+            raise ValueError(f"'{method}': no avoidance of the person takes no options but +implicit and +antiwindup")
         return Controller(self.kinematics, {HAND: "hand"}, obstacles, self.lower, self.upper, self.max_speed,
                           repulsion=repulsion or self._shaped(PRESETS["redsdf"]["task"]), pid=self.pid,
                           dt=self.env.config.dt, combine=self.shaping.combine,
                           max_acceleration=self.shaping.max_acceleration, max_jerk=self.shaping.max_jerk,
-                          implicit="implicit" in options)
+                          implicit="implicit" in options, hold_integral="antiwindup" in options)
 
 
 @lru_cache(maxsize=2)

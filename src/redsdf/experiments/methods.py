@@ -17,7 +17,8 @@ A method name is ``<distance>-<preset>`` (``redsdf-task``, ``spheres-cautious``)
 
 A learned distance's method (redsdf, perlink) may end in ``+margin`` (``perlink-task+margin``): its queries are
 conservative, the model's measured safety margin subtracted (``Obstacle.conservative``). Any method may end in ``+implicit``: the
-pushes' step is taken implicitly (``Controller.implicit``). Beside a person (``experiments.hri``) a
+pushes' step is taken implicitly (``Controller.implicit``); in ``+antiwindup`` each hand's PID integral is held
+while the pushes drive that hand back (``Controller.hold_integral``). Beside a person (``experiments.hri``) a
 method may end in ``+speed``: the person is kept at a protective separation distance that grows with its speed
 (``control.separation``).
 """
@@ -38,16 +39,18 @@ from redsdf.model.field import Field
 DISTANCES = ("redsdf", "perlink", "spheres", "authorspheres", "exact")
 LEARNED = ("redsdf", "perlink")  # the distances a network gives, each with its measured safety margin
 # Repulsion presets per distance model, (kappa m, v_bar m/s). "task" favours reaching, "cautious" keeps away.
-# Chosen by benchmarks/tune_wbc.py on 6 episodes from seed 100000 (the evaluation uses seeds 0 and up) with
-# `choose_presets`, for velocity control, contacts at any depth, the fitted spheres and the simulation's convex
-# pieces (commit cc294b7; the spheres' presets changed with the pieces, the fields' did not): "task" the most
-# successful setting, "cautious" the most successful of the fewest collisions among the settings that repel at
-# least as strongly; the table is docs/wbc_tuning.md. The exact distance takes the per-link field's presets (both
-# near-exact), the authors' spheres the fitted spheres'.
-TASK_PERLINK, CAUTIOUS_PERLINK = RepulsionConfig(kappa=0.05, v_bar=0.8), RepulsionConfig(kappa=0.05, v_bar=2.0)
+# Chosen by benchmarks/tune_wbc.py on seeds from 100000 (the evaluation uses seeds 0 and up; 30 episodes per
+# per-link setting, 6 per other) with `choose_presets`, for velocity control, contacts at any depth, the fitted
+# spheres and the simulation's convex pieces (commit cc294b7): "task" the most successful setting, "cautious" the
+# most successful of the fewest collisions among the settings that repel at least as strongly, both among the
+# settings that push at contact at least as fast as the PID's cap (2 m/s): a push of 0.8 m/s let a hand that the
+# PID drives at its cap, or that its integral winds up against the push, into the other hand or the body
+# (docs/wbc_tuning.md). The exact distance takes the per-link field's presets (both near-exact), the authors'
+# spheres the fitted spheres'.
+TASK_PERLINK, CAUTIOUS_PERLINK = RepulsionConfig(kappa=0.05, v_bar=2.0), RepulsionConfig(kappa=0.08, v_bar=2.0)
 TASK_SPHERES, CAUTIOUS_SPHERES = RepulsionConfig(kappa=0.05, v_bar=2.0), RepulsionConfig(kappa=0.1, v_bar=2.0)
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
-    "redsdf": {"task": RepulsionConfig(kappa=0.12, v_bar=0.8), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
+    "redsdf": {"task": RepulsionConfig(kappa=0.08, v_bar=2.0), "cautious": RepulsionConfig(kappa=0.12, v_bar=2.0)},
     "perlink": {"task": TASK_PERLINK, "cautious": CAUTIOUS_PERLINK},
     "spheres": {"task": TASK_SPHERES, "cautious": CAUTIOUS_SPHERES},
     "authorspheres": {"task": TASK_SPHERES, "cautious": CAUTIOUS_SPHERES},
@@ -93,6 +96,8 @@ OPTIONS = {  # what a method name may end in, "+option" each
     "speed": "a moving person kept at a protective separation distance by its speed (control.separation)",
     "implicit": "the pushes' step taken implicitly, so that many points pushed at once do not oscillate "
                 "(Controller.implicit)",
+    "antiwindup": "each hand's PID integral held while the pushes drive that hand back, so that it cannot wind up "
+                  "past the push and press the hand into an obstacle (Controller.hold_integral)",
 }
 
 
@@ -139,7 +144,7 @@ def resolved_methods(methods, parse: Callable = parse_method) -> dict[str, dict]
         options = split_options(method)[1]
         resolved[method] = {"distance": distance, "repulsion": None if repulsion is None else asdict(repulsion),
                             "conservative": "margin" in options, "speed_aware": "speed" in options,
-                            "implicit": "implicit" in options}
+                            "implicit": "implicit" in options, "antiwindup": "antiwindup" in options}
     return resolved
 
 
@@ -180,7 +185,7 @@ class WholeBodyControllers:
         return Controller(kinematics, {side: f"{side}_hand" for side in HANDS}, obstacles, self.lower, self.upper,
                           self.max_speed, repulsion=repulsion, pid=self.pid, dt=self.dt, combine=shaping.combine,
                           max_acceleration=shaping.max_acceleration, max_jerk=shaping.max_jerk,
-                          implicit="implicit" in options)
+                          implicit="implicit" in options, hold_integral="antiwindup" in options)
 
     def _obstacles_for(self, distance: str) -> tuple[dict, list[Obstacle]]:
         if distance not in self._obstacles:

@@ -315,11 +315,14 @@ def markdown_table(summary: dict[str, dict], rows: list[tuple[str, Callable]]) -
     return "\n".join(lines) + "\n"
 
 
-def choose_presets(summary: dict[str, dict], score: str = "success_rate") -> dict[str, dict[str, str]]:
+def choose_presets(summary: dict[str, dict], score: str = "success_rate", holding_speed: float = 0.0
+                   ) -> dict[str, dict[str, str]]:
     """From tuning runs of ``distance:kappa:v_bar`` methods, per distance model: ``task``, the setting with the
     highest ``score`` (a summary key; fewer collisions break ties), and ``cautious``, among the settings that
     repel at least as strongly (kappa and v_bar both at least the task's, one of them more), the best scoring of
-    those with the fewest collisions."""
+    those with the fewest collisions. Only settings whose push at contact, v_bar, is at least ``holding_speed`` m/s
+    are chosen: a weaker push cannot hold off a point that the attraction drives at that speed (whole-body
+    tuning passes the PID's cap); ValueError if a distance model has none."""
 
     def value(s: dict) -> float:
         v = s[score]
@@ -327,7 +330,10 @@ def choose_presets(summary: dict[str, dict], score: str = "success_rate") -> dic
 
     chosen: dict[str, dict[str, str]] = {}
     for distance in dict.fromkeys(m.split(":")[0] for m in summary if ":" in m):
-        mine = {m: s for m, s in summary.items() if m.split(":")[0] == distance}
+        mine = {m: s for m, s in summary.items() if m.split(":")[0] == distance
+                and float(m.split(":")[2]) >= holding_speed}
+        if not mine:
+            raise ValueError(f"no {distance} setting pushes at {holding_speed} m/s or more at contact")
         task = max(mine, key=lambda m: (value(mine[m]), -mine[m]["collisions"]))
         strength = {m: tuple(float(v) for v in m.split(":")[1:]) for m in mine}
         stronger = [m for m in mine if m != task and all(a >= b for a, b in zip(strength[m], strength[task]))]
