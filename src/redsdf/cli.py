@@ -654,15 +654,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     from redsdf.envs.bullet import DRIVES
     from redsdf.envs.wbc import WholeBodyTaskConfig
-    from redsdf.experiments.methods import METHODS
+    from redsdf.experiments.methods import METHODS, OPTIONS
     from redsdf.experiments.wbc import WholeBodyExperimentConfig
 
     wb = commands.add_parser("wbc", help="whole-body control of TIAGo++: every method on the same targets, the "
                              "paper's Table I (top)")
     wb.add_argument("--episodes", type=int, default=1000, help="episodes per method (paper: 1000)")
     wb.add_argument("--methods", nargs="+", default=[], help=f"of: {', '.join(METHODS)}, or DISTANCE:KAPPA:V_BAR "
-                    "(default: the paper's five, the learned field of both kinds); a learned method ending in "
-                    "+margin queries the model conservatively, its measured safety margin subtracted")
+                    "(default: the paper's five, the learned field of both kinds); options after a method: "
+                    f"{', '.join('+' + o for o in OPTIONS if o != 'speed')} (+margin a learned field's only)")
     wb.add_argument("--out", required=True, help="folder for episodes, table and pictures (an interrupted run "
                     "there resumes)")
     wb.add_argument("--seed", type=int, default=0, help="first episode's seed (the presets were tuned on 100000 up)")
@@ -692,8 +692,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "pick-and-place, every method on the same targets and clips, the paper's Table I (bottom)")
     hr.add_argument("--episodes", type=int, default=1000, help="episodes per method (paper: 1000)")
     hr.add_argument("--methods", nargs="+", default=[], help=f"of: {', '.join(HRI_METHODS)}, or DISTANCE:KAPPA:V_BAR "
-                    "(default: the paper's five); '+speed' after a method keeps the person at a protective "
-                    "separation distance by its speed, '+margin' queries a learned field conservatively")
+                    "(default: the paper's five); options after a method: "
+                    f"{', '.join('+' + o for o in OPTIONS)} ('+speed' keeps the person at a protective separation "
+                    "distance by its speed, '+margin' queries a learned field conservatively)")
     hr.add_argument("--out", required=True, help="folder for episodes, clips, table and pictures (an interrupted run "
                     "there resumes)")
     hr.add_argument("--clips", metavar="DIR", help="replay your own clips (redsdf clip files, the default human's "

@@ -208,8 +208,8 @@ class Controller:
         hold_integral: a hand's PID integral stops growing while the pushes drive that hand back against its
             attraction (conditional integration, against wind-up). The paper's PID integrates always: a hand held
             short of its target by a push winds its integral up until the attraction outgrows the push, whose
-            speed is capped at v_bar at contact, and presses the hand into the obstacle (the whole-body task
-            preset's v_bar of 0.8 m/s against the PID's 2 m/s). The decision uses the last step's pushes.
+            speed is capped at v_bar at contact, and presses the hand into the obstacle wherever v_bar is below
+            the PID's cap (docs/wbc_tuning.md). The decision uses the last step's pushes.
     """
 
     LIMIT_TOLERANCE = 0.02  # rad or m: q this close outside a limit is read at the limit, and so is q within what
@@ -368,8 +368,8 @@ class Controller:
         qdot = sum(parts.values())
         if self.hold_integral:
             pushing = qdot - parts["attraction"]  # (dof,) the pushes' share of the command
-            self._driven_back = {hand: float((jacobian @ pushing) @ velocity) < 0 for hand, (velocity, jacobian)
-                          in pulls.items()}
+            self._driven_back = {hand: float((jacobian @ pushing) @ velocity) < 0
+                                 for hand, (velocity, jacobian) in pulls.items()}
         if not np.isfinite(qdot).all():
             raise ValueError("the joint velocity is not finite")
         qdot, scale = rescale_to_limits(qdot, q, self.lower, self.upper, self.max_speed, self.dt)
