@@ -116,6 +116,31 @@ def test_summary_and_preset_choice_follow_their_definitions():
         choose_presets(faster, holding_speed=3.0)
 
 
+def test_tune_wbc_picks_from_a_folders_episodes_among_pushes_at_the_pids_cap(tmp_path):
+    """``benchmarks/tune_wbc.py --picks-only`` runs nothing: a setting pushing at 0.8 m/s, below the PID's 2 m/s,
+    is not picked however it scored; a folder without tuning episodes is refused in one line."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    def record(method, seed, success):
+        return {"method": method, "seed": seed, "success": success, "collision": False, "final_error_m": 0.01,
+                "reach_time_s": 3.0, "smoothness": 1.0, "distance_ms": 1.0, "step_ms": 2.0, "faults": 0}
+
+    rows = [record("perlink:0.05:0.8", s, True) for s in range(100000, 100003)]
+    rows += [record("perlink:0.05:2.0", s, s != 100000) for s in range(100000, 100003)]
+    rows += [record("perlink:0.08:2.0", s, s == 100002) for s in range(100000, 100003)]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    script = Path(__file__).parents[1] / "benchmarks" / "tune_wbc.py"
+    done = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--episodes", "3", "--picks-only"],
+                          capture_output=True, text=True, check=True)
+    picks = json.loads(done.stdout[done.stdout.index("\n{") + 1:])
+    assert picks == {"perlink": {"task": "perlink:0.05:2.0", "cautious": "perlink:0.08:2.0"}}
+    empty = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "none"), "--picks-only"],
+                           capture_output=True, text=True)
+    assert empty.returncode != 0 and "holds no tuning episodes" in empty.stderr
+
+
 def test_every_method_parses_and_a_wrong_one_is_named():
     for method in METHODS:
         parse_method(method)
