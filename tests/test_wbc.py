@@ -1,6 +1,9 @@
 """The whole-body task of TIAGo++ (paper IV-B): the pybullet robot, an episode, a resumed experiment, the command."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,10 +122,6 @@ def test_summary_and_preset_choice_follow_their_definitions():
 def test_tune_wbc_picks_from_a_folders_episodes_among_pushes_at_the_pids_cap(tmp_path):
     """``benchmarks/tune_wbc.py --picks-only`` runs nothing: a setting pushing at 0.8 m/s, below the PID's 2 m/s,
     is not picked however it scored; a folder without tuning episodes is refused in one line."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
     def record(method, seed, success):
         return {"method": method, "seed": seed, "success": success, "collision": False, "final_error_m": 0.01,
                 "reach_time_s": 3.0, "smoothness": 1.0, "distance_ms": 1.0, "step_ms": 2.0, "faults": 0}

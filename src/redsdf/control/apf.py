@@ -326,8 +326,9 @@ class Controller:
             position, jacobian = points[group]
             velocity = self.pids[hand](np.asarray(targets[hand], dtype=np.float64) - position[0].numpy(), self.dt,
                                        integrate=not self._driven_back.get(hand, False))
-            pulls[hand] = velocity, jacobian[0].numpy()
-            attraction += jacobian[0].numpy().T @ velocity
+            hand_jacobian = jacobian[0].numpy()
+            pulls[hand] = velocity, hand_jacobian
+            attraction += hand_jacobian.T @ velocity
         query_start = time.perf_counter()
         pushes: dict[str, list[tuple[str, torch.Tensor, torch.Tensor]]] = {}
         obstacle_ms, nearest, nearest_point, closing, speed_scale = {}, {}, {}, {}, 1.0
