@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 from redsdf.control.apf import PIDConfig
-from redsdf.experiments.runner import EPISODES_FILE, choose_presets, read_records
+from redsdf.experiments.runner import choose_presets, tuning_records
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, format_table, run_experiment, summarise
 
 LEARNED = [(k, v) for k in (0.05, 0.08, 0.12) for v in (0.8, 2.0)]
@@ -36,11 +35,10 @@ def main() -> None:
     args = parser.parse_args()
     methods = tuple(f"{d}:{k}:{v}" for d, grid in GRID.items() for k, v in grid)
     if args.picks_only:
-        held = read_records(Path(args.out) / EPISODES_FILE).values()
-        records = [r for r in held if r["method"] in methods and r["seed"] < args.seed + args.episodes]
-        if not records:
-            parser.error(f"{args.out} holds no tuning episodes")
-        summary = summarise(records)
+        try:
+            summary = summarise(tuning_records(args.out, methods, args.seed, args.episodes))
+        except ValueError as error:
+            parser.error(str(error))
     else:
         config = WholeBodyExperimentConfig(episodes=args.episodes, methods=methods, seed=args.seed)
         summary = summarise(run_experiment(config, args.out, workers=args.workers))

@@ -2,6 +2,9 @@
 and the hri command."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -288,3 +291,31 @@ def test_hri_command_end_to_end(tmp_path, capsys, scripted_clips, human_joints):
         "the person interpolated is another task: its episodes do not join the held ones"
     assert main(["hri", "--episodes", "1", "--methods", "bogus", "--out", str(tmp_path / "bad")]) == 2
     assert main(["hri", "--episodes", "1", "--clips", str(tmp_path / "nothing"), "--out", str(tmp_path / "b")]) == 2
+
+
+def test_tune_hri_picks_by_all_contacts_or_by_the_persons_alone(tmp_path):
+    """``benchmarks/tune_hri.py --picks-only`` runs nothing. Of two settings stronger than the task's, one reaching
+    more targets with one palm graze on the table and one reaching fewer untouched, counting every collision picks
+    the untouched one as cautious, counting the person's alone (the grid sets only the person's push) the other."""
+    def record(method, seed, reached, touched=None):
+        detail = None if touched is None else {"with": touched, "robot_moving": True}
+        return {"method": method, "seed": seed, "collision": touched is not None, "collision_detail": detail,
+                "targets_reached": reached, "success": reached == 9, "smoothness": 1.0, "distance_ms": 1.0,
+                "step_ms": 2.0, "faults": 0}
+
+    rows = [record("redsdf:0.1:3.0", s, 8) for s in (100000, 100001)]
+    rows += [record("redsdf:0.15:3.0", 100000, 7, touched="table"), record("redsdf:0.15:3.0", 100001, 8)]
+    rows += [record("redsdf:0.35:3.0", s, 4) for s in (100000, 100001)]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    script = Path(__file__).parents[1] / "benchmarks" / "tune_hri.py"
+
+    def picks(count: str) -> dict:
+        done = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--episodes", "2", "--picks-only",
+                               "--count", count], capture_output=True, text=True, check=True)
+        return json.loads(done.stdout[done.stdout.index("\n{") + 1:])
+
+    assert picks("all") == {"redsdf": {"task": "redsdf:0.1:3.0", "cautious": "redsdf:0.35:3.0"}}
+    assert picks("person") == {"redsdf": {"task": "redsdf:0.1:3.0", "cautious": "redsdf:0.15:3.0"}}
+    empty = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "none"), "--picks-only"],
+                           capture_output=True, text=True)
+    assert empty.returncode != 0 and "holds no tuning episodes" in empty.stderr

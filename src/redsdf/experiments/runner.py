@@ -209,6 +209,16 @@ def read_records(path: Path) -> dict[tuple[str, int], dict]:
     return records
 
 
+def tuning_records(out: str | os.PathLike, methods, first_seed: int, episodes: int) -> list[dict]:
+    """The stored episodes of a tuning folder ``out`` for ``methods`` on seeds ``first_seed`` to ``first_seed +
+    episodes - 1``, whatever code ran them (a tuning script's ``--picks-only``); ValueError if it holds none."""
+    held = read_records(Path(out) / EPISODES_FILE).values()
+    records = [r for r in held if r["method"] in set(methods) and first_seed <= r["seed"] < first_seed + episodes]
+    if not records:
+        raise ValueError(f"{out} holds no tuning episodes")
+    return records
+
+
 def episodes_of(name: str, held: list[dict[tuple[str, int], dict]]) -> dict[int, dict]:
     """Seed -> record of method ``name`` among several run folders' records (``read_records`` each, in order):
     METHOD from the first folder holding it, METHOD@K from the K-th (counted from 1); {} where none does."""
@@ -315,14 +325,17 @@ def markdown_table(summary: dict[str, dict], rows: list[tuple[str, Callable]]) -
     return "\n".join(lines) + "\n"
 
 
-def choose_presets(summary: dict[str, dict], score: str = "success_rate", holding_speed: float = 0.0
-                   ) -> dict[str, dict[str, str]]:
+def choose_presets(summary: dict[str, dict], score: str = "success_rate", holding_speed: float = 0.0,
+                   collisions_of: Callable[[dict], float] | None = None) -> dict[str, dict[str, str]]:
     """From tuning runs of ``distance:kappa:v_bar`` methods, per distance model: ``task``, the setting with the
     highest ``score`` (a summary key; fewer collisions break ties), and ``cautious``, among the settings that
     repel at least as strongly (kappa and v_bar both at least the task's, one of them more), the best scoring of
     those with the fewest collisions. Only settings whose push at contact, v_bar, is at least ``holding_speed`` m/s
     are chosen: a weaker push cannot hold off a point that the attraction drives at that speed (whole-body
-    tuning passes the PID's cap); ValueError if a distance model has none."""
+    tuning passes the PID's cap); ValueError if a distance model has none. ``collisions_of(row)`` counts a
+    setting's collisions (default: all of them, ``row["collisions"]``); the shared workspace's tuning may count
+    only those with the obstacle the setting pushes from, the person."""
+    collisions = collisions_of or (lambda row: row["collisions"])
 
     def value(s: dict) -> float:
         v = s[score]
@@ -334,11 +347,11 @@ def choose_presets(summary: dict[str, dict], score: str = "success_rate", holdin
                 and float(m.split(":")[2]) >= holding_speed}
         if not mine:
             raise ValueError(f"no {distance} setting pushes at {holding_speed} m/s or more at contact")
-        task = max(mine, key=lambda m: (value(mine[m]), -mine[m]["collisions"]))
+        task = max(mine, key=lambda m: (value(mine[m]), -collisions(mine[m])))
         strength = {m: tuple(float(v) for v in m.split(":")[1:]) for m in mine}
         stronger = [m for m in mine if m != task and all(a >= b for a, b in zip(strength[m], strength[task]))]
         stronger = stronger or [task]
-        fewest = min(mine[m]["collisions"] for m in stronger)
-        cautious = max((m for m in stronger if mine[m]["collisions"] == fewest), key=lambda m: value(mine[m]))
+        fewest = min(collisions(mine[m]) for m in stronger)
+        cautious = max((m for m in stronger if collisions(mine[m]) == fewest), key=lambda m: value(mine[m]))
         chosen[distance] = {"task": task, "cautious": cautious}
     return chosen
