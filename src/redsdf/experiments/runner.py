@@ -9,7 +9,7 @@ import sys
 from dataclasses import asdict
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, Iterable
 
 import numpy as np
 
@@ -209,11 +209,11 @@ def read_records(path: Path) -> dict[tuple[str, int], dict]:
     return records
 
 
-def tuning_records(out: str | os.PathLike, methods, first_seed: int, episodes: int) -> list[dict]:
+def tuning_records(out: str | os.PathLike, methods: Iterable[str], first_seed: int, episodes: int) -> list[dict]:
     """The stored episodes of a tuning folder ``out`` for ``methods`` on seeds ``first_seed`` to ``first_seed +
     episodes - 1``, whatever code ran them (a tuning script's ``--picks-only``); ValueError if it holds none."""
-    held = read_records(Path(out) / EPISODES_FILE).values()
-    records = [r for r in held if r["method"] in set(methods) and first_seed <= r["seed"] < first_seed + episodes]
+    wanted, held = set(methods), read_records(Path(out) / EPISODES_FILE).values()
+    records = [r for r in held if r["method"] in wanted and first_seed <= r["seed"] < first_seed + episodes]
     if not records:
         raise ValueError(f"{out} holds no tuning episodes")
     return records
