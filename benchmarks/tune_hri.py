@@ -2,13 +2,13 @@
 evaluation's.
 
     python benchmarks/tune_hri.py --out runs/hri-tune [--episodes 8] [--seed 100000] [--drive D] [--combine C]
-                                  [--count all|person] [--picks-only]
+                                  [--count person|all] [--picks-only]
 
 Runs every (kappa, v_bar) of the grid below for the hands and redsdf distance models (and no avoidance) on the
 same seeded targets and generated clips, prints the table and the settings `choose_presets` picks: "task" the
 one reaching the most targets, "cautious" the one reaching the most among those, repelling at least as strongly,
-with the fewest collisions: all of them, or with ``--count person`` only those with the person, the obstacle
-whose push the grid sets (the table's push is fixed). Resumable: rerun the same command to finish. With
+with the fewest collisions with the person (``--count person``, the default: the obstacle whose push the grid
+sets; the table's push is fixed), or with ``--count all`` all of them. Resumable: rerun the same command to finish. With
 ``--picks-only`` it runs nothing and picks from the episodes the folder holds, whatever code ran them.
 """
 
@@ -33,7 +33,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int)
     parser.add_argument("--drive", default=SharedWorkspaceConfig.drive, choices=("position+velocity", "velocity"))
     parser.add_argument("--combine", default=HriExperimentConfig.combine, choices=("mean", "active"))
-    parser.add_argument("--count", default="all", choices=tuple(COUNTED), help="the collisions the picks minimise")
+    parser.add_argument("--count", default="person", choices=tuple(COUNTED), help="the collisions the picks minimise")
     parser.add_argument("--picks-only", action="store_true", help="run nothing: pick from the folder's episodes")
     args = parser.parse_args()
     methods = ("none",) + tuple(f"{d}:{k}:{v}" for d in ("hands", "redsdf") for k, v in GRID)

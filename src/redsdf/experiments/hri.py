@@ -37,14 +37,16 @@ from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_c
 
 DISTANCES = ("hands", "redsdf")
 # (kappa m, v_bar m/s) for the person, per distance model and preset. The authors' HRI code used (0.15, 1.5) for
-# the person and (0.05, 1.5) for the table (field notes). Chosen by benchmarks/tune_hri.py on 6 episodes from
-# seed 100000 (the evaluation uses 0 up) with `choose_presets(score="targets")`: "task" the setting reaching the
-# most targets, "cautious" the best of the fewest collisions among those repelling at least as strongly; the
-# tables are docs/hri_tuning.md. These are the presets of velocity control and the mean over active obstacles
-# (the defaults); with position targets and eq. 7's mean (issue 12's table) they were hands (0.25, 1.5) and
-# (0.25, 3.0), redsdf (0.25, 1.5) and (0.35, 1.5).
+# the person and (0.05, 1.5) for the table (field notes). Chosen by benchmarks/tune_hri.py on 12 episodes from
+# seed 100000 (the evaluation uses 0 up) with `choose_presets(score="targets")` under contacts at any depth, whole
+# episodes and convex pieces: "task" the setting reaching the most targets, "cautious" the best of the fewest
+# collisions with the person among those repelling at least as strongly (the grid sets only the person's push;
+# the table's is fixed, and counting its grazes too picks kappa 0.35 m, 4 to 5 of 9 targets); the tables are
+# docs/hri_tuning.md. These are the presets of velocity control and the mean over active obstacles (the
+# defaults); with position targets and eq. 7's mean (issue 12's table) they were hands (0.25, 1.5) and
+# (0.25, 3.0), redsdf (0.25, 1.5) and (0.35, 1.5); before the strict rules, hands task (0.1, 1.5).
 PRESETS: dict[str, dict[str, RepulsionConfig]] = {
-    "hands": {"task": RepulsionConfig(kappa=0.10, v_bar=1.5), "cautious": RepulsionConfig(kappa=0.10, v_bar=3.0)},
+    "hands": {"task": RepulsionConfig(kappa=0.10, v_bar=3.0), "cautious": RepulsionConfig(kappa=0.15, v_bar=3.0)},
     "redsdf": {"task": RepulsionConfig(kappa=0.10, v_bar=3.0), "cautious": RepulsionConfig(kappa=0.15, v_bar=3.0)},
 }
 TABLE_REPULSION = RepulsionConfig(kappa=0.05, v_bar=1.5)  # the authors' table field
