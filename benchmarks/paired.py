@@ -25,9 +25,12 @@ from pathlib import Path
 from redsdf.experiments.runner import EPISODES_FILE, episodes_of, paired, plus_minus, read_records
 
 
-def paired_table(folders: list[Path], pairs: list[tuple[str, str]], episodes: int | None = None) -> str:
-    """The markdown table of ``pairs`` (A, B) in the episodes of ``folders`` (see the module docstring)."""
+def paired_table(folders: list[Path], pairs: list[str | tuple[str, str]], episodes: int | None = None) -> str:
+    """The markdown table of ``pairs`` ("A:B" or (A, B)) in the episodes of ``folders`` (see the module
+    docstring)."""
     held = [read_records(folder / EPISODES_FILE) for folder in folders]
+    known = {method.partition("@")[0] for records in held for method, _ in records}
+    pairs = [split_pair(p, known) if isinstance(p, str) else p for p in pairs]
     records = {}
     for name in {m for pair in pairs for m in pair}:
         found = episodes_of(name, held)
@@ -54,17 +57,23 @@ def code_version(folder: Path) -> str:
     return f"{folder}: redsdf {code['version']}, source {code['source_sha256']}"
 
 
-def _pair(text: str) -> tuple[str, str]:
-    a, sep, b = text.partition(":")
-    if not sep or not a or not b:
-        raise argparse.ArgumentTypeError(f"a pair is A:B, two method names, got '{text}'")
-    return a, b
+def split_pair(text: str, known: set[str]) -> tuple[str, str]:
+    """"A:B" as (A, B), at the colon where both sides are methods the folders hold (names such as
+    ``hands:0.15:3.0`` hold colons themselves); ``METHOD@K`` picks the K-th folder. SystemExit if none is."""
+    colons = [i for i, c in enumerate(text) if c == ":"]
+    for i in colons:
+        a, b = text[:i], text[i + 1:]
+        if a.partition("@")[0] in known and b.partition("@")[0] in known:
+            return a, b
+    if len(colons) == 1 and all(text.split(":")):
+        return tuple(text.split(":"))  # one split only: let the table name the method it lacks
+    raise SystemExit(f"'{text}' is not A:B of two methods the folders hold ({', '.join(sorted(known))})")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", type=Path, nargs="+")
-    parser.add_argument("--pairs", type=_pair, nargs="+", required=True)
+    parser.add_argument("--pairs", nargs="+", required=True, help="A:B, two method names")
     parser.add_argument("--episodes", type=int)
     args = parser.parse_args()
     for folder in args.folders:

@@ -2,6 +2,9 @@
 refused, naming what differs; an interrupted run resumes with exactly the episodes it had not finished."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -125,3 +128,25 @@ def test_a_method_is_found_in_the_first_folder_holding_it_or_in_the_one_named():
     assert episodes_of("a@2", [before, after]) == {0: {"v": 3}}, "METHOD@K: the K-th folder, from 1"
     assert episodes_of("b", [before, after]) == {0: {"v": 4}}
     assert episodes_of("b@1", [before, after]) == {} and episodes_of("c", [before, after]) == {}
+
+
+def test_paired_script_splits_a_pair_at_the_colon_between_two_held_methods(tmp_path):
+    """``benchmarks/paired.py --pairs hands:0.15:3.0:redsdf-task``: method names may hold colons; the pair splits
+    where both sides are methods the folder holds, and a pair of unknown methods is refused in one line."""
+    def record(method, seed, smoothness):
+        return {"method": method, "seed": seed, "smoothness": smoothness, "collision": False, "targets_reached": 7}
+
+    rows = [record("hands:0.15:3.0", s, 2.0) for s in (0, 1)] + [record("redsdf-task", s, 1.0) for s in (0, 1)]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (tmp_path / "setup.json").write_text(json.dumps({"identity": {"code": {"version": "x", "source_sha256": "y"}}}))
+    script = Path(__file__).parents[1] / "benchmarks" / "paired.py"
+
+    def paired_script(pair: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, str(script), str(tmp_path), "--pairs", pair], capture_output=True,
+                              text=True)
+
+    done = paired_script("hands:0.15:3.0:redsdf-task")
+    assert done.returncode == 0, done.stderr
+    assert "| hands:0.15:3.0 | redsdf-task | 2 | 0 / 0 |" in done.stdout and "| 0.50 | 0.50 |" in done.stdout
+    refused = paired_script("hands:0.2:3.0:redsdf-task")
+    assert refused.returncode != 0 and "is not A:B of two methods the folders hold" in refused.stderr
