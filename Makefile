@@ -35,7 +35,7 @@ test: $(STAMP)
 	$(MAKE) --no-print-directory -j2 -O -k $(addprefix test-part-,$(TEST_PARTS))
 
 test-part-%: $(STAMP)
-	$(BIN)/python -m pytest -p no:cacheprovider $(wordlist $(firstword $(subst -, ,$*)),$(lastword $(subst -, ,$*)),$(TEST_FILES))
+	$(BIN)/python -m pytest -p no:cacheprovider --durations=8 $(wordlist $(firstword $(subst -, ,$*)),$(lastword $(subst -, ,$*)),$(TEST_FILES))
 
 bench: $(STAMP)
 	mkdir -p runs
