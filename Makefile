@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-redsdf
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test pieces $(PIECES_JOBS) bench clean
 
 setup: $(STAMP)
 
@@ -31,11 +31,24 @@ TEST_FILES := $(sort $(wildcard tests/test_*.py))
 # FIRST-LAST: the test files of each process, by position in TEST_FILES
 TEST_PARTS := 1-9 10-18 19-27 28-999
 
-test: $(STAMP)
+test: pieces
 	$(MAKE) --no-print-directory -j2 -O -k $(addprefix test-part-,$(TEST_PARTS))
 
 test-part-%: $(STAMP)
 	$(BIN)/python -m pytest -p no:cacheprovider --durations=8 $(wordlist $(firstword $(subst -, ,$*)),$(lastword $(subst -, ,$*)),$(TEST_FILES))
+
+# The simulations collide TIAGo++ and the human as convex pieces that CoACD cuts on first use (6 and 2 minutes of one
+# core here, then cached in ~/.cache/redsdf): cut them once here, each body's links in two halves on the two cores,
+# rather than in several test processes at once.
+PIECES_JOBS := pieces-tiago-0 pieces-tiago-1 pieces-human-0 pieces-human-1
+
+pieces: $(STAMP)
+	$(MAKE) --no-print-directory -j2 $(PIECES_JOBS)
+
+# pieces-BODY-K: the convex pieces of every second link of BODY, from link K
+$(PIECES_JOBS): $(STAMP)
+	$(BIN)/python -c "from redsdf.envs.bullet import convex_pieces; from redsdf.geometry.articulated import load_articulated; \
+	[convex_pieces(link.parts) for link in load_articulated('$(word 2,$(subst -, ,$@))').links[$(word 3,$(subst -, ,$@))::2]]"
 
 bench: $(STAMP)
 	mkdir -p runs

@@ -118,3 +118,21 @@ def test_pieces_files_round_trip(tmp_path):
     read = read_pieces(tmp_path / "pieces.obj")
     assert len(read) == 3
     assert sorted(round(float(p.bounds[0, 0]), 6) for p in read) == [-0.05, 0.25, 0.55]
+
+
+def test_convex_pieces_are_cut_once_per_part(two_link_urdf, tmp_path):
+    """``convex_pieces`` (the Makefile's ``pieces`` step, over every link) caches each part's pieces by content: a
+    second call over the same links reads them back, rewriting nothing, and they cover each link's mesh."""
+    from redsdf.envs.bullet import convex_pieces, surface_excess
+    from redsdf.geometry.articulated import load_articulated
+
+    links = [link for link in load_articulated(str(two_link_urdf)).links if link.parts]
+    first = [convex_pieces(link.parts, tmp_path) for link in links]
+    files = sorted((tmp_path / "pieces").iterdir())
+    assert len(files) == sum(len(link.parts) for link in links)
+    written = [f.stat().st_mtime_ns for f in files]
+    again = [convex_pieces(link.parts, tmp_path) for link in links]
+    assert [f.stat().st_mtime_ns for f in sorted((tmp_path / "pieces").iterdir())] == written
+    for link, pieces, read in zip(links, first, again):
+        assert surface_excess(link.parts, pieces).max() < 0.001
+        assert [p.vertices.shape for p in read] == [p.vertices.shape for p in pieces]
