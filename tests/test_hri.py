@@ -199,6 +199,19 @@ def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
     assert rows["All 9 reached"] == ["50.0 %", "0.0 %", "0.0 %"]
 
 
+def test_the_person_pushed_by_part_is_avoided_too(scripted_setup):
+    """``+parts``: the person's links push each on its own (the table and the robot's body as before); ReDSDF still
+    keeps the arm off the person standing in its way, the hand-only spheres push by sphere."""
+    from redsdf.experiments.hri import _controller, run_episode
+
+    assert [o.by_part for o in _controller(scripted_setup, "redsdf-cautious+implicit+parts").obstacles] == [
+        False, False, True]
+    assert _controller(scripted_setup, "hands-cautious+parts").obstacles[2].field.part_names == (
+        "left_hand", "right_hand")
+    avoided = run_episode(scripted_setup, "redsdf-cautious+implicit+parts", 1)
+    assert not avoided["collision"] and avoided["faults"] == 0, avoided["collision_detail"]
+
+
 def _walking_clip(joints: tuple[str, ...], start, end, seconds: float):
     """The default human in its zero pose facing the robot (-x), its thorax carried in a straight line from
     ``start`` to ``end`` (metres) in ``seconds``, at 30 frames per second."""

@@ -54,6 +54,33 @@ def test_composed_exact_distances_are_the_exact_distance(two_link):
         assert_close(g[away], g_exact[away], 1e-3, "gradient turned back into the base frame")
 
 
+def test_each_groups_own_distance_is_its_parts_and_their_minimum_the_field(two_link):
+    """``parts``: each group's exact distance within the cutoff (inf beyond it, never for a group that could be
+    nearer), whatever group is nearest; the minimum over them is the field's distance."""
+    field = LinkField.from_body(two_link, config=NO_BLEND)
+    assert field.part_names == ("base", "upper", "fore")
+    q = sample_configurations(two_link, 1, seed=2)[0][0]
+    x = _points_around(two_link, q)
+    d, g = field.parts(x, q, cutoff=0.2)
+    assert d.shape == (3, len(x)) and g.shape == (3, len(x), 3)
+    poses = two_link.link_poses(q)[0]
+    for k, name in enumerate(field.part_names):
+        group = [r for r in two_link.rigid_groups() if r.frame == name][0]
+        mesh_pose = poses[two_link.link_names.index(name)]
+        local = (x - mesh_pose[:3, 3]) @ mesh_pose[:3, :3]
+        from redsdf.geometry.exact import ExactDistance
+
+        d_exact, g_exact = ExactDistance(group.body)(local)
+        near = d_exact < 0.2
+        assert_close(d[k][near], d_exact[near], 2e-6, f"{name}: its own distance within the cutoff")
+        assert np.all((d[k] > 0.2 - 1e-6) | near), f"{name}: left out only beyond the cutoff"
+        away = near & (np.abs(d_exact) > 1e-3)
+        assert_close(g[k][away], g_exact[away] @ mesh_pose[:3, :3].T, 1e-3, f"{name}: gradient in the base frame")
+    whole, _ = field.distance(x, q)
+    within = d.min(axis=0) < 0.2
+    assert_close(d.min(axis=0)[within], whole[within], 2e-6, "the minimum over the parts")
+
+
 def test_a_cutoff_answers_far_points_by_a_bound_beyond_it(two_link):
     """Within the cutoff the answer is the composition's; beyond, a value still past the cutoff, with a unit
     gradient; per point and one q agree."""

@@ -198,3 +198,65 @@ def test_a_held_integral_keeps_a_blocked_hand_off_the_obstacle():
     assert wound_up[-1] < 0, "the paper's integral should press the point in"
     held = _held_short_of_the_floor(hold_integral=True)
     assert held.min() > 0.015 and abs(held[-1] - 0.02) < 2e-3 and np.ptp(held[-60:]) < 1e-6
+
+
+class _TwoBalls(Field):
+    """Two balls of radius 0.05 m at x = -0.15 and +0.15 m; its parts are the balls (``Field.parts``)."""
+
+    body_name = "two balls"
+    part_names = ("left", "right")
+    centres = torch.tensor([[-0.15, 0.0, 0.0], [0.15, 0.0, 0.0]])
+
+    def _query_parts(self, x, q, cutoff):
+        gap = x[None] - self.centres[:, None]
+        norm = gap.norm(dim=2)
+        return norm - 0.05, gap / norm.unsqueeze(2)
+
+    def _query(self, x, q):
+        d, g = self._query_parts(x, q, float("inf"))
+        nearest = d.argmin(dim=0)
+        rows = torch.arange(len(x))
+        return d[nearest, rows], g[nearest, rows]
+
+
+def _between_balls(by_part: bool, hand: bool = False, implicit: bool = False) -> Controller:
+    return Controller(_PointRobot(), {"hand": "hand"} if hand else {},
+                      [Obstacle("balls", _TwoBalls(), "point", (), by_part=by_part)], -np.ones(3) * 9,
+                      np.ones(3) * 9, np.ones(3) * 100, RepulsionConfig(kappa=0.2, v_bar=1.0),
+                      pid=PIDConfig(max_speed=0.5), implicit=implicit)
+
+
+def test_a_push_by_part_turns_smoothly_where_two_parts_are_equally_near():
+    """Across the plane halfway between the balls the minimum's push turns over at once, however fine the path;
+    by part the two balls' pushes add up, and the command's changes shrink with the step."""
+    def largest_jump(by_part: bool, step: float) -> float:
+        controller = _between_balls(by_part)
+        path = np.arange(-0.01, 0.01, step)
+        commands = np.array([controller.step(np.array([x, 0.0, 0.1]), {}).qdot for x in path])
+        return float(np.abs(np.diff(commands, axis=0)).max())
+
+    coarse, fine = largest_jump(True, 1e-3), largest_jump(True, 1e-4)
+    assert fine < coarse / 5 and fine < 1e-3, f"by part: {coarse:.2e} then {fine:.2e}"
+    assert largest_jump(False, 1e-4) > 0.5, "the minimum's push turns over in one step"
+    with pytest.raises(ValueError, match="one piece"):
+        Controller(_PointRobot(), {}, [Obstacle("ball", Ball((0.0, 0.0, 0.0)), "point", (), by_part=True)],
+                   -np.ones(3) * 9, np.ones(3) * 9, np.ones(3) * 100)
+
+
+def test_between_two_parts_the_implicit_step_settles_only_by_part():
+    """A point held by its PID at a target between the balls, started 1 cm off the middle: under the minimum's push
+    the implicit step carries it across the middle and back every period (the push turns over there, which its
+    linear model of the pushes does not see); pushed by part it creeps into the middle from one side."""
+    def sideways(by_part: bool) -> np.ndarray:
+        controller, q = _between_balls(by_part, hand=True, implicit=True), np.array([0.01, 0.0, 0.12])
+        offsets = []
+        for _ in range(240):
+            q = q + controller.step(q, {"hand": np.array([0.0, 0.0, 0.12])}).qdot / 60
+            offsets.append(q[0])
+        return np.array(offsets[-60:])  # the last second
+
+    by_minimum, by_part = sideways(False), sideways(True)
+    assert np.all(np.sign(by_minimum[1:]) != np.sign(by_minimum[:-1])), "the minimum: across the middle every step"
+    assert np.abs(by_minimum).min() > 1e-3
+    assert np.all(np.sign(by_part) == np.sign(by_part[0])), "by part: it stays on one side"
+    assert np.all(np.diff(np.abs(by_part)) < 0) and np.abs(by_part).max() < 1e-4, "and comes to the middle"

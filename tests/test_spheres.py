@@ -107,3 +107,9 @@ def test_thirty_spheres_follow_the_arms(tiago, fitted):
     pose = tiago.link_poses(q)[0, palm]
     expected = pose[:3, :3] @ spheres.centres[k].numpy() + pose[:3, 3]
     assert_close(spheres.world_centres(q)[k], expected, 1e-5, "palm sphere centre")
+    x = np.random.default_rng(1).uniform(-0.5, 0.5, (40, 3)) + [0.3, 0.0, 0.9]
+    d, g = spheres.parts(x, q)  # one part per sphere: its own distance, its minimum the field's
+    centres, radii = spheres.world_centres(q).numpy(), spheres.radii.numpy()
+    assert spheres.part_names == tuple(spheres.sphere_links) and d.shape == (30, 40) and g.shape == (30, 40, 3)
+    assert_close(d, np.linalg.norm(x[None] - centres[:, None], axis=2) - radii[:, None], 1e-5, "each sphere")
+    assert_close(d.min(axis=0), spheres.distance(x, q)[0], 1e-6, "the minimum over the spheres")

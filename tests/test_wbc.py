@@ -269,6 +269,10 @@ def test_a_margin_method_queries_its_obstacles_conservatively():
     assert margin > 0 and careful.obstacles[1].field.safety_margin == margin, "the mirror keeps the margin"
     assert not careful.hold_integral and builder.controller("perlink-task+antiwindup").hold_integral
     assert resolved_methods(["none+antiwindup"])["none+antiwindup"]["antiwindup"]
+    assert "by_part" not in resolved_methods(["redsdf-task"])["redsdf-task"], "older folders still match"
+    assert resolved_methods(["redsdf-task+parts"])["redsdf-task+parts"]["by_part"]
+    with pytest.raises(ValueError, match="push by part"):
+        builder.controller("perlink-task+parts")
     per_link = builder.controller("perlink-task+margin")
     assert [o.conservative for o in per_link.obstacles] == [True, True], "the per-link field has a margin too"
     assert per_link.obstacles[0].field.safety_margin > 0

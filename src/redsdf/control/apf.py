@@ -142,7 +142,11 @@ class Obstacle:
     than the robot (a person): its configuration (the field's q) and its pose come with every step
     (``Controller.step(..., observed=...)``), and ``joints`` stays empty. A moving obstacle with a ``separation``
     is kept at a protective separation distance that grows with its approach speed and the robot's
-    (``control.separation``): it must then be observed with its motion too.
+    (``control.separation``): it must then be observed with its motion too. An obstacle pushed ``by_part`` (a
+    field with ``part_names``: a per-link model, spheres) pushes each point once per part within kappa, each part
+    along its own gradient, and the pushes add up: the push of the minimum over parts turns over at once where
+    two parts are equally near, so a point between a person's hands is pushed across that middle from one step
+    to the next, which no linear model of the pushes (``Controller.implicit``) foresees.
     """
 
     name: str
@@ -155,6 +159,7 @@ class Obstacle:
     moving: bool = False
     conservative: bool = False
     separation: SeparationConfig | None = None
+    by_part: bool = False
 
 
 @dataclass
@@ -251,6 +256,11 @@ class Controller:
             self.weights = np.where(finite, self.max_speed / self.max_speed[finite].max(), 1.0)
         self.pids = {hand: PID(pid or PIDConfig()) for hand in self.hands}
         self._last_fault = ""
+        for o in self.obstacles:
+            if o.by_part and not o.field.part_names:
+                raise ValueError(f"obstacle '{o.name}': its field is one piece, it cannot push by part")
+            if o.by_part and o.separation is not None:
+                raise ValueError(f"obstacle '{o.name}': a push by part keeps no speed-aware separation")
         self._field_q = [None if o.moving else self._q_map(o) for o in self.obstacles]
         self._clearance = [None if o.clearance is None else torch.as_tensor(o.clearance, dtype=torch.float32)
                            for o in self.obstacles]
@@ -338,6 +348,11 @@ class Controller:
             repulsion = obstacle.repulsion or self.repulsion
             distance, gradient, person_speed = self._read(obstacle, points[obstacle.points][0].float(), q_map,
                                                           clearance, cutoff, q32, observed)
+            by_part = distance.dim() == 2  # (K, P): each part's own distance (Obstacle.by_part)
+            if by_part:
+                parts_read = (distance, gradient)
+                distance, nearest_part = distance.min(dim=0)
+                gradient = gradient[nearest_part, torch.arange(len(distance))]
             obstacle_ms[obstacle.name] = (time.perf_counter() - start_query) * 1e3
             nearest[obstacle.name] = float(distance.min()) if len(distance) else float("inf")
             nearest_point[obstacle.name] = int(distance.argmin()) if len(distance) else -1
@@ -348,9 +363,10 @@ class Controller:
                 margin = float((distance - separation.robot_distance(robot_speed)).min())
                 speed_scale = min(speed_scale, separation.speed_scale(margin))
                 closing[obstacle.name] = float(person_speed.max())
+            reads = list(zip(*parts_read)) if by_part else [(distance, gradient)]  # each (P,), (P, 3)
             pushes.setdefault(obstacle.points, []).append(
-                (obstacle.name, repulsive_velocity(distance, gradient, repulsion),
-                 self._counted(distance, repulsion.kappa), repulsive_slope(distance, repulsion), gradient))
+                (obstacle.name, sum(repulsive_velocity(d, g, repulsion) for d, g in reads),
+                 self._counted(distance, repulsion.kappa), [(repulsive_slope(d, repulsion), g) for d, g in reads]))
         distance_ms = (time.perf_counter() - query_start) * 1e3
         parts = {"attraction": self.weights * speed_scale * attraction}
         stiffness = np.zeros((len(q), len(q)))  # H = W A of ``implicit``, (dof, dof) 1/s
@@ -358,10 +374,11 @@ class Controller:
             jacobian = points[group][1]  # (P, 3, dof)
             divisor = (torch.full((jacobian.shape[0],), float(len(pushed))) if self.combine == "mean"  # eq. 7
                        else torch.stack([p[2] for p in pushed]).sum(dim=0).clamp(min=1))  # (P,)
-            for name, velocity, _, slope, gradient in pushed:  # eq. 8: the sum of J_i^T x_i, obstacle by obstacle
+            for name, velocity, _, slopes in pushed:  # eq. 8: the sum of J_i^T x_i, obstacle by obstacle
                 share = torch.einsum("pkd,pk->d", jacobian, (velocity / divisor.unsqueeze(1)).double()).numpy()
                 parts[name] = parts.get(name, 0.0) + self.weights * share
-                stiffness += self.weights[:, None] * self._stiffness(jacobian, gradient, slope / divisor)
+                for slope, gradient in slopes:  # one per part of an obstacle pushed by part
+                    stiffness += self.weights[:, None] * self._stiffness(jacobian, gradient, slope / divisor)
         pushed = bool(stiffness.any())  # else H = 0: the implicit step is the explicit one, and the gain 0
         if self.implicit and pushed:
             damped = np.linalg.inv(np.eye(len(q)) + self.dt * stiffness)  # each term through the same linear map
@@ -402,7 +419,8 @@ class Controller:
     def _read(self, obstacle: Obstacle, x: torch.Tensor, q_map, clearance, cutoff: float, q32: torch.Tensor,
               observed: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """An obstacle's distance (P,) and gradient (P, 3) at its points x (P, 3), less their clearance, and for a
-        moving obstacle with a separation its approach speed (P,) m/s (else None)."""
+        moving obstacle with a separation its approach speed (P,) m/s (else None). Pushed by part, each part's:
+        distance (K, P) and gradient (K, P, 3), a part left out beyond the cutoff read at the cutoff."""
         person_speed = None
         if obstacle.moving:
             distance, gradient, person_speed = self._moving_distance(obstacle, x, observed, cutoff)
@@ -410,7 +428,10 @@ class Controller:
             template, fed, index = q_map
             field_q = torch.from_numpy(template.copy())
             field_q[fed] = q32[index]
-            distance, gradient = obstacle.field.distance(x, field_q, cutoff=cutoff, conservative=obstacle.conservative)
+            ask = obstacle.field.parts if obstacle.by_part else obstacle.field.distance
+            distance, gradient = ask(x, field_q, cutoff=cutoff, conservative=obstacle.conservative)
+        if obstacle.by_part:  # the cutoff bounds a part left out from below, and pushes nothing
+            distance = torch.where(torch.isinf(distance) & (distance > 0), torch.full_like(distance, cutoff), distance)
         if clearance is not None:
             distance = distance - clearance
         if not (torch.isfinite(distance).all() and torch.isfinite(gradient).all()):
@@ -456,8 +477,8 @@ class Controller:
         rotation, translation = pose[:3, :3], pose[:3, 3]
         local = (x - translation) @ rotation
         if obstacle.separation is None:
-            distance, gradient = obstacle.field.distance(local, np.asarray(field_q), cutoff=cutoff,
-                                                         conservative=obstacle.conservative)
+            ask = obstacle.field.parts if obstacle.by_part else obstacle.field.distance
+            distance, gradient = ask(local, np.asarray(field_q), cutoff=cutoff, conservative=obstacle.conservative)
             return distance, gradient @ rotation.T, None
         if not rest or not isinstance(rest[0], BodyMotion):
             raise ValueError(f"moving obstacle '{obstacle.name}' keeps a separation by its speed: observe its "

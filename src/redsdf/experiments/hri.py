@@ -174,7 +174,7 @@ class SharedWorkspaceControllers:
         obstacles = list(self._fixed)
         if distance != "none":
             obstacles.append(Obstacle("human", self.human_field(distance), "arm", repulsion=repulsion, moving=True,
-                                      conservative="margin" in options,
+                                      conservative="margin" in options, by_part="parts" in options,
                                       separation=self.separation if "speed" in options else None))
         elif options - {"implicit", "antiwindup"}:
             raise ValueError(f"'{method}': no avoidance of the person takes no options but +implicit and +antiwindup")

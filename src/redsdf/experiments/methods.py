@@ -20,7 +20,8 @@ conservative, the model's measured safety margin subtracted (``Obstacle.conserva
 pushes' step is taken implicitly (``Controller.implicit``); in ``+antiwindup`` each hand's PID integral is held
 while the pushes drive that hand back (``Controller.hold_integral``). Beside a person (``experiments.hri``) a
 method may end in ``+speed``: the person is kept at a protective separation distance that grows with its speed
-(``control.separation``).
+(``control.separation``); and in ``+parts``: each part of the person's field pushes on its own
+(``Obstacle.by_part``).
 """
 
 from __future__ import annotations
@@ -98,6 +99,9 @@ OPTIONS = {  # what a method name may end in, "+option" each
                 "(Controller.implicit)",
     "antiwindup": "each hand's PID integral held while the pushes drive that hand back, so that it cannot wind up "
                   "past the push and press the hand into an obstacle (Controller.hold_integral)",
+    "parts": "the person pushes by part: each of its field's parts (links, hand spheres) within kappa pushes along "
+             "its own gradient and the pushes add up, so that the push turns smoothly between two of them "
+             "(Obstacle.by_part)",
 }
 
 
@@ -144,7 +148,9 @@ def resolved_methods(methods, parse: Callable = parse_method) -> dict[str, dict]
         options = split_options(method)[1]
         resolved[method] = {"distance": distance, "repulsion": None if repulsion is None else asdict(repulsion),
                             "conservative": "margin" in options, "speed_aware": "speed" in options,
-                            "implicit": "implicit" in options, "antiwindup": "antiwindup" in options}
+                            "implicit": "implicit" in options, "antiwindup": "antiwindup" in options,
+                            **({"by_part": True} if "parts" in options else {})}  # a key only where set, so that
+        # the folders of methods resolved before it existed still match
     return resolved
 
 
@@ -173,9 +179,9 @@ class WholeBodyControllers:
         distance, repulsion = parse_method(method)
         groups, obstacles = self._obstacles_for(distance)
         options = split_options(method)[1]
-        if "speed" in options:
-            raise ValueError(f"'{method}': whole-body control has no moving person to keep a speed-aware separation "
-                             f"from")
+        if options & {"speed", "parts"}:
+            raise ValueError(f"'{method}': whole-body control has no person to keep a speed-aware separation from "
+                             f"or to push by part")
         if "margin" in options:
             obstacles = [replace(o, conservative=True) for o in obstacles]
         kinematics = PointKinematics(self.body.chain, JOINTS, {**self.hand_points, **groups})

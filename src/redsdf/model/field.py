@@ -62,6 +62,7 @@ class Field(ABC):
     joint_limits: np.ndarray | None = None  # (dof, 2) radians or metres; None: not checked
     safety_margin: float = 0.0  # metres subtracted by ``distance(..., conservative=True)``: for a learned field
     # the measured margin in its metadata (redsdf.evaluation.evaluate.safety_margin), 0 for the exact distance
+    part_names: tuple[str, ...] = ()  # a field that is the minimum over parts (``parts``) names them; () for one
 
     @property
     def dof(self) -> int:
@@ -91,6 +92,31 @@ class Field(ABC):
         if as_torch:
             return distance, gradient
         return distance.detach().cpu().numpy(), gradient.detach().cpu().numpy()
+
+    def parts(self, x, q=None, conservative: bool = False, cutoff: float | None = None):
+        """Each part's own signed distance and gradient, for a field that is the minimum over parts
+        (``part_names``: a per-link model's rigid groups, a sphere model's spheres).
+
+        The minimum's gradient turns over at once where two parts are equally near (halfway between a person's
+        hands); the parts' own gradients turn smoothly there. Same arguments as ``distance``; ``cutoff`` leaves a
+        part out (inf) where it is certainly farther than that.
+        Returns:
+            distance (K, N) metres, K = len(part_names), inf where a part was left out, and gradient (K, N, 3);
+            array kinds as for ``distance``. InputError for a field of one piece.
+        """
+        if not self.part_names:
+            raise InputError(f"the field of '{self.body_name}' is one piece: it has no parts to answer by")
+        x_t, q_t, as_torch = self._prepare(x, q)
+        distance, gradient = self._query_parts(x_t, q_t, float("inf") if cutoff is None else cutoff)
+        if conservative and self.safety_margin:
+            distance = distance - self.safety_margin
+        if as_torch:
+            return distance, gradient
+        return distance.detach().cpu().numpy(), gradient.detach().cpu().numpy()
+
+    def _query_parts(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``parts`` on float32 tensors: (K, N) distance and (K, N, 3) gradient; fields with ``part_names``."""
+        raise NotImplementedError
 
     def distance_rate(self, x, q, q_rate, conservative: bool = False, cutoff: float | None = None):
         """Distance, gradient and how fast the distance changes at fixed points as the body's joints move.

@@ -163,6 +163,11 @@ class LinkField(Field):
 
     safety_margin = LearnedField.safety_margin  # the margin its metadata records
 
+    @property
+    def part_names(self) -> tuple[str, ...]:
+        """The rigid groups, by the link of each group's frame (``parts``)."""
+        return tuple(g.name for g in self.groups)
+
     # --- the Field contract -------------------------------------------------------------------------------------
 
     def _query(self, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -223,24 +228,10 @@ class LinkField(Field):
 
     def _compose(self, x: torch.Tensor, q: torch.Tensor, gradient: bool, cutoff: float = float("inf")):
         """Distance (N,), gradient (N, 3) in the base frame, and what the q-gradient needs."""
-        x_root = (x - self._base_translation) @ self._base_rotation  # base frame -> chain root frame
-        one_q = len(q) == 0 or torch.equal(q, q[:1].expand_as(q))
-        poses = self._pose_chain.forward(q[:1] if one_q else q)[:, self._frames]  # (1 or N, G, 4, 4)
-        rotation, translation = poses[..., :3, :3], poses[..., :3, 3]
-        if one_q:
-            local = (x_root[None] - translation[0, :, None]) @ rotation[0]  # (G, N, 3)
-        else:
-            local = torch.einsum("ngji,ngj->gni", rotation, x_root[:, None] - translation)
+        x_root, one_q, rotation, local, offsets, lower, coordinates_first = self._in_groups(x, q)
         offset = x_root - self._centre_root
         reach = offset.norm(dim=1)
         s = torch.sigmoid(self.config.blend_sharpness * (reach / self.radius - self.config.blend_radii))
-        distances = torch.full(local.shape[:2], torch.inf)
-        gradients = torch.zeros(*local.shape[:2], 3) if gradient else None
-        offsets = local - self._group_centres[:, None]  # (G, N, 3)
-        lower = offsets.norm(dim=2) - self._group_radii[:, None]  # no surface of a group is nearer than this
-        coordinates_first = local.permute(2, 0, 1).unsqueeze(2).contiguous()  # (3, G, 1, N)
-        if self._boxes is not None:  # nor than its nearest piece's box
-            lower = torch.maximum(lower, self._box_distance(coordinates_first))
         bound, bounding = lower.min(dim=0)
         beyond = bound >= cutoff  # answered by the nearest sphere alone
         near = (s <= _FAR) & ~beyond
@@ -248,15 +239,7 @@ class LinkField(Field):
             group, rows = torch.nonzero(self._candidates(coordinates_first, lower, near, cutoff), as_tuple=True)
         else:  # a controller's points beyond its cutoff: no network to ask
             group = rows = torch.zeros(0, dtype=torch.long)
-        if len(rows):  # the candidate pairs, sorted by group
-            d, g = self._ask(group, local[group, rows], gradient)
-            # Outside all of a network's piece boxes the truth is at least the nearest box's distance: a network
-            # reading less (a learned field far from its own data) is raised to it
-            floor = lower[group, rows]
-            distances[group, rows] = torch.where(floor > 0, torch.maximum(d, floor), d)
-            if gradient:  # back to the root frame: grad_root = R grad_local
-                turn = rotation[0, group] if one_q else rotation[rows, group]
-                gradients[group, rows] = (turn @ g.unsqueeze(-1)).squeeze(-1)
+        distances, gradients = self._asked(group, rows, local, lower, rotation, one_q, gradient)
         links, weights = self._minimum(distances, reach)
         links = torch.where(beyond, bound, links)
         distance = (1 - s) * links + s * reach
@@ -273,6 +256,52 @@ class LinkField(Field):
         ds = (s * (1 - s) * self.config.blend_sharpness / self.radius).unsqueeze(1) * direction
         total = (1 - s).unsqueeze(1) * link_gradient + s.unsqueeze(1) * direction + (reach - links).unsqueeze(1) * ds
         return distance, total @ self._base_rotation.T, (local, gradients, weights, s)
+
+    def _query_parts(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every group's own distance (G, N) and gradient (G, N, 3), base frame, where its bound from below comes
+        nearer than ``cutoff`` (inf elsewhere): no far blend, no minimum, and no group left out for being farther
+        than another."""
+        _, one_q, rotation, local, _, lower, _ = self._in_groups(x, q)
+        group, rows = torch.nonzero(lower < cutoff, as_tuple=True)  # sorted by group, as _ask takes them
+        distances, gradients = self._asked(group, rows, local, lower, rotation, one_q, True)
+        return distances, gradients @ self._base_rotation.T
+
+    def _in_groups(self, x: torch.Tensor, q: torch.Tensor) -> tuple:
+        """Points x (N, 3), base frame, in the chain's root frame (N, 3) and in each group's frame (G, N, 3), with
+        whether all rows share one q, the groups' rotations (1 or N, G, 3, 3), the points' offsets from each group's
+        sphere centre (G, N, 3), each group's bound from below (G, N) metres and the local coordinates first
+        (3, G, 1, N), as ``_box_distance`` takes them."""
+        x_root = (x - self._base_translation) @ self._base_rotation  # base frame -> chain root frame
+        one_q = len(q) == 0 or torch.equal(q, q[:1].expand_as(q))
+        poses = self._pose_chain.forward(q[:1] if one_q else q)[:, self._frames]  # (1 or N, G, 4, 4)
+        rotation, translation = poses[..., :3, :3], poses[..., :3, 3]
+        if one_q:
+            local = (x_root[None] - translation[0, :, None]) @ rotation[0]  # (G, N, 3)
+        else:
+            local = torch.einsum("ngji,ngj->gni", rotation, x_root[:, None] - translation)
+        offsets = local - self._group_centres[:, None]  # (G, N, 3)
+        lower = offsets.norm(dim=2) - self._group_radii[:, None]  # no surface of a group is nearer than this
+        coordinates_first = local.permute(2, 0, 1).unsqueeze(2).contiguous()  # (3, G, 1, N)
+        if self._boxes is not None:  # nor than its nearest piece's box
+            lower = torch.maximum(lower, self._box_distance(coordinates_first))
+        return x_root, one_q, rotation, local, offsets, lower, coordinates_first
+
+    def _asked(self, group: torch.Tensor, rows: torch.Tensor, local: torch.Tensor, lower: torch.Tensor,
+               rotation: torch.Tensor, one_q: bool, gradient: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The distances (G, N) of the candidate pairs (group[p], rows[p]), sorted by group, inf for the others, and
+        their gradients (G, N, 3) in the root frame (zero for the others) or None."""
+        distances = torch.full(local.shape[:2], torch.inf)
+        gradients = torch.zeros(*local.shape[:2], 3) if gradient else None
+        if len(rows):
+            d, g = self._ask(group, local[group, rows], gradient)
+            # Outside all of a network's piece boxes the truth is at least the nearest box's distance: a network
+            # reading less (a learned field far from its own data) is raised to it
+            floor = lower[group, rows]
+            distances[group, rows] = torch.where(floor > 0, torch.maximum(d, floor), d)
+            if gradient:  # back to the root frame: grad_root = R grad_local
+                turn = rotation[0, group] if one_q else rotation[rows, group]
+                gradients[group, rows] = (turn @ g.unsqueeze(-1)).squeeze(-1)
+        return distances, gradients
 
     def _ask(self, group: torch.Tensor, x: torch.Tensor, gradient: bool):
         """Distance (P,) and gradient (P, 3) or None of candidate pair p's group ``group[p]`` (sorted) at x[p] (P, 3)

@@ -39,6 +39,14 @@ class ScaledField(Field):
         return self.scale * distance, gradient
 
 
+    @property
+    def part_names(self) -> tuple[str, ...]:
+        return self.field.part_names
+
+    def _query_parts(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
+        distance, gradient = self.field._query_parts(x / self.scale, q, cutoff / self.scale)
+        return self.scale * distance, gradient
+
     def _query_rate(self, x: torch.Tensor, q: torch.Tensor, q_rate: torch.Tensor, cutoff: float):
         distance, gradient, rate = self.field._query_rate(x / self.scale, q, q_rate, cutoff / self.scale)
         return self.scale * distance, gradient, self.scale * rate

@@ -57,10 +57,22 @@ class SphereField(Field):
         poses = self.base @ self.chain.forward(q)[0, self.links]  # (S, 4, 4); no Jacobians: obstacles only
         return ((poses[:, :3, :3] @ self.centres.unsqueeze(-1)).squeeze(-1) + poses[:, :3, 3]).float()
 
+    @property
+    def part_names(self) -> tuple[str, ...]:
+        """Each sphere's link (``parts``: one part per sphere)."""
+        return tuple(self.sphere_links)
+
     def _query(self, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if len(x) == 0:
             return torch.zeros(0), torch.zeros(0, 3)
         return sphere_distance(x, self.world_centres(q[0].double().numpy()), self.radii)
+
+    def _query_parts(self, x: torch.Tensor, q: torch.Tensor, cutoff: float) -> tuple[torch.Tensor, torch.Tensor]:
+        if len(x) == 0:
+            return torch.zeros(len(self.radii), 0), torch.zeros(len(self.radii), 0, 3)
+        gap = x[None, :, :] - self.world_centres(q[0].double().numpy())[:, None, :]  # (S, N, 3)
+        norm = torch.linalg.vector_norm(gap, dim=2)
+        return norm - self.radii[:, None], gap / norm.clamp_min(1e-9).unsqueeze(2)
 
 
 def sphere_distance(x: torch.Tensor, centres: torch.Tensor, radii: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
