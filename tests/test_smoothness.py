@@ -238,7 +238,7 @@ def test_a_push_by_part_turns_smoothly_where_two_parts_are_equally_near():
     coarse, fine = largest_jump(True, 1e-3), largest_jump(True, 1e-4)
     assert fine < coarse / 5 and fine < 1e-3, f"by part: {coarse:.2e} then {fine:.2e}"
     assert largest_jump(False, 1e-4) > 0.5, "the minimum's push turns over in one step"
-    with pytest.raises(ValueError, match="one piece"):
+    with pytest.raises(ValueError, match="is one piece"):
         Controller(_PointRobot(), {}, [Obstacle("ball", Ball((0.0, 0.0, 0.0)), "point", (), by_part=True)],
                    -np.ones(3) * 9, np.ones(3) * 9, np.ones(3) * 100)
 

@@ -258,7 +258,8 @@ class Controller:
         self._last_fault = ""
         for o in self.obstacles:
             if o.by_part and not o.field.part_names:
-                raise ValueError(f"obstacle '{o.name}': its field is one piece, it cannot push by part")
+                raise ValueError(f"obstacle '{o.name}': its field ({o.field.body_name}) is one piece and cannot push "
+                                 f"by part; a per-link model or spheres can")
             if o.by_part and o.separation is not None:
                 raise ValueError(f"obstacle '{o.name}': a push by part keeps no speed-aware separation")
         self._field_q = [None if o.moving else self._q_map(o) for o in self.obstacles]
@@ -363,10 +364,12 @@ class Controller:
                 margin = float((distance - separation.robot_distance(robot_speed)).min())
                 speed_scale = min(speed_scale, separation.speed_scale(margin))
                 closing[obstacle.name] = float(person_speed.max())
-            reads = list(zip(*parts_read)) if by_part else [(distance, gradient)]  # each (P,), (P, 3)
+            reads = [(distance, gradient)] if not by_part else [  # each (P,), (P, 3); by part, the parts that push
+                (d, g) for d, g in zip(*parts_read) if bool((d < repulsion.kappa).any())]
+            velocity = sum((repulsive_velocity(d, g, repulsion) for d, g in reads), torch.zeros_like(gradient))
             pushes.setdefault(obstacle.points, []).append(
-                (obstacle.name, sum(repulsive_velocity(d, g, repulsion) for d, g in reads),
-                 self._counted(distance, repulsion.kappa), [(repulsive_slope(d, repulsion), g) for d, g in reads]))
+                (obstacle.name, velocity, self._counted(distance, repulsion.kappa),
+                 [(repulsive_slope(d, repulsion), g) for d, g in reads]))
         distance_ms = (time.perf_counter() - query_start) * 1e3
         parts = {"attraction": self.weights * speed_scale * attraction}
         stiffness = np.zeros((len(q), len(q)))  # H = W A of ``implicit``, (dof, dof) 1/s
