@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-redsdf
 
-.PHONY: setup demo test pieces $(PIECES_JOBS) bench clean
+.PHONY: setup demo test pieces bench clean
 
 setup: $(STAMP)
 
@@ -37,10 +37,11 @@ test: pieces
 test-part-%: $(STAMP)
 	$(BIN)/python -m pytest -p no:cacheprovider --durations=8 $(wordlist $(firstword $(subst -, ,$*)),$(lastword $(subst -, ,$*)),$(TEST_FILES))
 
-# The simulations collide TIAGo++ and the human as convex pieces that CoACD cuts on first use (6 and 2 minutes of one
-# core here, then cached in ~/.cache/redsdf): cut them once here, each body's links in two halves on the two cores,
-# rather than in several test processes at once.
+# The simulations collide TIAGo++ and the human as convex pieces that CoACD cuts on first use (4 min 20 s from an
+# empty cache on the two cores, beside two other jobs; then cached in ~/.cache/redsdf): cut them once here, each
+# body's links in two halves on the two cores, rather than in several test processes at once.
 PIECES_JOBS := pieces-tiago-0 pieces-tiago-1 pieces-human-0 pieces-human-1
+.PHONY: $(PIECES_JOBS)
 
 pieces: $(STAMP)
 	$(MAKE) --no-print-directory -j2 $(PIECES_JOBS)

@@ -33,10 +33,14 @@ TURN_DEG = 60.0  # a point's push direction turning this much between neighbouri
 SIDE = 3  # samples either side of a flip whose nearest links are listed
 
 
+class _Stop(Exception):
+    """Ends the episode once the step after ``--step`` is reached."""
+
+
 def held_state(setup: str, method: str, seed: int, step: int) -> tuple:
     """(controller copied at ``step``, q there (dof,), q one step later, the step's targets and observations)."""
     controller = hri._controller(setup, method)
-    saved = {}
+    saved, controller_steps = {}, [0]
 
     def step_and_keep(q, targets, observed=None):
         if len(saved) == 0 and controller_steps[0] == step:
@@ -47,7 +51,6 @@ def held_state(setup: str, method: str, seed: int, step: int) -> tuple:
         controller_steps[0] += 1
         return Controller.step(controller, q, targets, observed=observed)
 
-    controller_steps = [0]
     controller.step = step_and_keep
     try:
         hri.run_episode(setup, method, seed)
@@ -58,10 +61,6 @@ def held_state(setup: str, method: str, seed: int, step: int) -> tuple:
     if "next_q" not in saved:
         raise SystemExit(f"seed {seed} of {method} ended before step {step + 1}")
     return saved["state"], saved["q"], saved["next_q"], saved["targets"], saved["observed"]
-
-
-class _Stop(Exception):
-    pass
 
 
 def along_step(setup: str, method: str, seed: int, step: int, samples: int = 61) -> dict:

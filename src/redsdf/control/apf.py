@@ -349,8 +349,7 @@ class Controller:
             repulsion = obstacle.repulsion or self.repulsion
             distance, gradient, person_speed = self._read(obstacle, points[obstacle.points][0].float(), q_map,
                                                           clearance, cutoff, q32, observed)
-            by_part = distance.dim() == 2  # (K, P): each part's own distance (Obstacle.by_part)
-            if by_part:
+            if obstacle.by_part:  # (K, P) and (K, P, 3): each part's own; the nearest part's for the rest
                 parts_read = (distance, gradient)
                 distance, nearest_part = distance.min(dim=0)
                 gradient = gradient[nearest_part, torch.arange(len(distance))]
@@ -364,9 +363,11 @@ class Controller:
                 margin = float((distance - separation.robot_distance(robot_speed)).min())
                 speed_scale = min(speed_scale, separation.speed_scale(margin))
                 closing[obstacle.name] = float(person_speed.max())
-            reads = [(distance, gradient)] if not by_part else [  # each (P,), (P, 3); by part, the parts that push
-                (d, g) for d, g in zip(*parts_read) if bool((d < repulsion.kappa).any())]
-            velocity = sum((repulsive_velocity(d, g, repulsion) for d, g in reads), torch.zeros_like(gradient))
+            if obstacle.by_part:  # the parts that push, each (P,), (P, 3)
+                reads = [(d, g) for d, g in zip(*parts_read) if bool((d < repulsion.kappa).any())]
+                velocity = sum((repulsive_velocity(d, g, repulsion) for d, g in reads), torch.zeros_like(gradient))
+            else:
+                reads, velocity = [(distance, gradient)], repulsive_velocity(distance, gradient, repulsion)
             pushes.setdefault(obstacle.points, []).append(
                 (obstacle.name, velocity, self._counted(distance, repulsion.kappa),
                  [(repulsive_slope(d, repulsion), g) for d, g in reads]))

@@ -38,7 +38,6 @@ class ScaledField(Field):
         distance, gradient = self.field._query_within(x / self.scale, q, cutoff / self.scale)
         return self.scale * distance, gradient
 
-
     @property
     def part_names(self) -> tuple[str, ...]:
         return self.field.part_names
