@@ -11,7 +11,9 @@ contacts (any depth) and targets reached (shared workspace) or success (whole bo
 on the seeds where neither touched anything: mean ± the half-width of a 95 % interval, the ratio of the means
 B / A and the median of the per-seed ratios. Several folders are read as one: runs of the same experiment (the
 same seeds and clips) at different commits or settings; a method comes from the first folder that holds it, or
-from the K-th (counted from 1) as METHOD@K (``perlink-task@1:perlink-task@2``). Each folder's code version is
+from the K-th (counted from 1) as METHOD@K (``perlink-task@1:perlink-task@2``). ``--same-reach`` compares the
+smoothness only on the seeds where both also reached as many targets (each target reached turns the command).
+Each folder's code version is
 printed; whether a method's episodes reproduce across versions is for the caller to have checked
 (``benchmarks/same_episodes.py``).
 """
@@ -25,7 +27,8 @@ from pathlib import Path
 from redsdf.experiments.runner import EPISODES_FILE, episodes_of, paired, plus_minus, read_records
 
 
-def paired_table(folders: list[Path], pairs: list[str | tuple[str, str]], episodes: int | None = None) -> str:
+def paired_table(folders: list[Path], pairs: list[str | tuple[str, str]], episodes: int | None = None,
+                 same_reach: bool = False) -> str:
     """The markdown table of ``pairs`` ("A:B" or (A, B)) in the episodes of ``folders`` (see the module
     docstring)."""
     held = [read_records(folder / EPISODES_FILE) for folder in folders]
@@ -40,10 +43,11 @@ def paired_table(folders: list[Path], pairs: list[str | tuple[str, str]], episod
     first = min(s for _, s in records)
     seeds = None if episodes is None else set(range(first, first + episodes))
     kind = "targets" if any("targets_reached" in r for r in records.values()) else "success"
-    lines = [f"| A | B | seeds | # collisions A / B | {kind} A / B | seeds neither touched | smoothness A | "
+    free = "seeds neither touched, as many reached" if same_reach else "seeds neither touched"
+    lines = [f"| A | B | seeds | # collisions A / B | {kind} A / B | {free} | smoothness A | "
              "smoothness B | B / A (means) | B / A (median per seed) |", "|---|---|---:|---|---|---:|---|---|---:|---:|"]
     for a, b in pairs:
-        r = paired(records, a, b, seeds)
+        r = paired(records, a, b, seeds, same_reach)
         lines.append(f"| {a} | {b} | {r['seeds']} | {r['collisions'][a]} / {r['collisions'][b]} | "
                      f"{plus_minus(r['reached'][a])} / {plus_minus(r['reached'][b])} | {r['free']} | "
                      f"{plus_minus(r['smoothness'][a])} | {plus_minus(r['smoothness'][b])} | {r['ratio']:.2f} | "
@@ -75,12 +79,13 @@ def main() -> None:
     parser.add_argument("folders", type=Path, nargs="+")
     parser.add_argument("--pairs", nargs="+", required=True, help="A:B, two method names")
     parser.add_argument("--episodes", type=int)
+    parser.add_argument("--same-reach", action="store_true", help="smoothness only where both reached as many")
     args = parser.parse_args()
     for folder in args.folders:
         if not (folder / EPISODES_FILE).exists():
             raise SystemExit(f"{folder} holds no {EPISODES_FILE}")
         print(code_version(folder))
-    print(paired_table(args.folders, args.pairs, args.episodes))
+    print(paired_table(args.folders, args.pairs, args.episodes, args.same_reach))
 
 
 if __name__ == "__main__":

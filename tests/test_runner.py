@@ -115,6 +115,11 @@ def test_a_paired_comparison_judges_both_methods_on_the_same_seeds():
     assert row["reached"]["plain"][0] == pytest.approx(11 / 3) and row["reached"]["careful"][0] == 5
     assert row["smoothness"]["careful"][0] == 2.0 and row["ratio"] == 1.0 and row["median_ratio"] == 1.0
     assert paired(records, "plain", "careful", seeds={0})["seeds"] == 1
+    records[("careful", 1)] = run("careful", 1, 30.0, reached=6)  # one target more, and rougher for it
+    assert paired(records, "plain", "careful")["ratio"] == pytest.approx(31 / 4)
+    same = paired(records, "plain", "careful", same_reach=True)
+    assert same["free"] == 1 and same["ratio"] == 1.0, "seed 1 reached differently: left out"
+    assert same["collisions"] == row["collisions"], "contacts and targets over every seed still"
     with pytest.raises(InputError, match="no seed that both"):
         paired(records, "plain", "careful", seeds={3})
 

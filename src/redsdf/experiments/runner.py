@@ -243,12 +243,15 @@ def mean_ci(values) -> tuple[float, float]:
     return float(values.mean()), float(half)
 
 
-def paired(records: dict[tuple[str, int], dict], a: str, b: str, seeds: set[int] | None = None) -> dict:
+def paired(records: dict[tuple[str, int], dict], a: str, b: str, seeds: set[int] | None = None,
+           same_reach: bool = False) -> dict:
     """The comparison of methods a and b (names in ``records``, (method, seed) -> record) on the seeds both ran
     (within ``seeds`` if given): "seeds", "collisions" and "reached" per method, and on the seeds neither
     touched anything "free" (their count), "smoothness" per method (mean, half-width), "ratio" (B over A, of
     the means) and "median_ratio" (of the per-seed ratios). A table's smoothness averages each method over its own
-    contact-free episodes; this one judges both on the same seeds."""
+    contact-free episodes; this one judges both on the same seeds. ``same_reach`` keeps for the smoothness only
+    the seeds where both also reached as many targets (or both succeeded or failed): each target reached is a
+    turn of the command that the smoothness counts, so a method reaching more is charged for it."""
     from redsdf.errors import InputError
 
     ran = {method: {s for m, s in records if m == method} for method in (a, b)}
@@ -259,15 +262,21 @@ def paired(records: dict[tuple[str, int], dict], a: str, b: str, seeds: set[int]
     for method in (a, b):
         runs = [records[(method, s)] for s in both]
         row["collisions"][method] = sum(r["collision"] for r in runs)
-        row["reached"][method] = mean_ci([r["targets_reached"] if "targets_reached" in r else float(r["success"])
-                                          for r in runs])
+        row["reached"][method] = mean_ci([_reached(r) for r in runs])
     free = [s for s in both if not records[(a, s)]["collision"] and not records[(b, s)]["collision"]]
+    if same_reach:
+        free = [s for s in free if _reached(records[(a, s)]) == _reached(records[(b, s)])]
     row["free"] = len(free)
     smooth = {m: np.array([records[(m, s)]["smoothness"] for s in free]) for m in (a, b)}
     row["smoothness"] = {m: mean_ci(v) for m, v in smooth.items()}
     row["ratio"] = float(smooth[b].mean() / smooth[a].mean()) if free else float("nan")
     row["median_ratio"] = float(np.median(smooth[b] / smooth[a])) if free else float("nan")
     return row
+
+
+def _reached(record: dict) -> float:
+    """An episode's targets reached (shared workspace) or its success as 0 / 1 (whole body)."""
+    return float(record["targets_reached"]) if "targets_reached" in record else float(record["success"])
 
 
 def step_times(distance_ms: list[float], step_ms: list[float]) -> dict:
