@@ -13,9 +13,8 @@ B / A and the median of the per-seed ratios. Several folders are read as one: ru
 same seeds and clips) at different commits or settings; a method comes from the first folder that holds it, or
 from the K-th (counted from 1) as METHOD@K (``perlink-task@1:perlink-task@2``). ``--same-reach`` compares the
 smoothness only on the seeds where both also reached as many targets (each target reached turns the command).
-Each folder's code version is
-printed; whether a method's episodes reproduce across versions is for the caller to have checked
-(``benchmarks/same_episodes.py``).
+Each folder's code version is printed; whether a method's episodes reproduce across versions is for the caller
+to have checked (``benchmarks/same_episodes.py``).
 """
 
 from __future__ import annotations
