@@ -28,7 +28,7 @@ import numpy as np
 import trimesh
 
 from redsdf.experiments.methods import resolved_methods
-from redsdf.experiments.runner import EPISODES_FILE, read_records
+from redsdf.experiments.store import holds_episodes, read_episodes
 
 
 def link_points(body, poses: np.ndarray, link: str, samples: int) -> np.ndarray:
@@ -93,9 +93,11 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+")
     parser.add_argument("--samples", type=int, default=20000)
     args = parser.parse_args()
-    for name in (EPISODES_FILE, "setup.json", "methods.json"):
+    for name in ("setup.json", "methods.json"):
         if not (args.folder / name).exists():
             raise SystemExit(f"{args.folder} holds no {name}: not a run folder")
+    if not holds_episodes(args.folder):
+        raise SystemExit(f"{args.folder} holds no episodes: not a run folder")
     values = json.loads((args.folder / "setup.json").read_text())
     setup = json.dumps(values, sort_keys=True)
     if "clips" in values:  # a shared-workspace run
@@ -107,7 +109,7 @@ def main() -> None:
         from redsdf.experiments import wbc as experiment
         table = None
     held = json.loads((args.folder / "methods.json").read_text())
-    records = read_records(args.folder / EPISODES_FILE)
+    records = read_episodes(args.folder)
     first = min(seed for _, seed in records)
     chosen = [(m, s) for (m, s), r in sorted(records.items(), key=lambda item: (item[0][1], item[0][0]))
               if r["collision"] and (r.get("collision_detail") or {}).get("with") in ("self", "table")

@@ -2,7 +2,7 @@
 
     python benchmarks/contacts_by_pair.py runs/wbc23 [runs/hri23 ...] [--episodes N]
 
-Reads each run folder's episodes.jsonl (whole-body or shared-workspace) and prints a markdown table per folder:
+Reads each run folder's episodes (whole-body or shared-workspace) and prints a markdown table per folder:
 per method and pair of links (or link and the person or table), the number of episodes that ended in a contact
 there, how many of those deeper than 1 mm when found, how many the 1 mm rule (the episode run on past shallower
 contacts) also ended in a contact (anywhere; "-" for records from before that was kept), how many with the robot
@@ -17,7 +17,8 @@ from collections import defaultdict
 from pathlib import Path
 
 from redsdf.envs.bullet import CONTACT_DEPTH
-from redsdf.experiments.runner import EPISODES_FILE, LENIENT, read_records
+from redsdf.experiments.runner import LENIENT
+from redsdf.experiments.store import read_episodes
 
 
 def contact_table(folder: Path, episodes_per_method: int | None = None) -> str:
@@ -25,7 +26,7 @@ def contact_table(folder: Path, episodes_per_method: int | None = None) -> str:
     ``episodes_per_method`` seeds only if given (the seeds a table was made of)."""
     rows: dict[tuple[str, str], list[dict]] = defaultdict(list)
     episodes: dict[str, int] = defaultdict(int)
-    records = read_records(folder / EPISODES_FILE)
+    records = read_episodes(folder)
     first = min(seed for _, seed in records)
     for (method, seed), record in sorted(records.items()):
         if episodes_per_method is not None and seed >= first + episodes_per_method:

@@ -23,14 +23,15 @@ import argparse
 import json
 from pathlib import Path
 
-from redsdf.experiments.runner import EPISODES_FILE, episodes_of, paired, plus_minus, read_records
+from redsdf.experiments.runner import episodes_of, paired, plus_minus
+from redsdf.experiments.store import holds_episodes, read_episodes
 
 
 def paired_table(folders: list[Path], pairs: list[str | tuple[str, str]], episodes: int | None = None,
                  same_reach: bool = False) -> str:
     """The markdown table of ``pairs`` ("A:B" or (A, B)) in the episodes of ``folders`` (see the module
     docstring)."""
-    held = [read_records(folder / EPISODES_FILE) for folder in folders]
+    held = [read_episodes(folder) for folder in folders]
     known = {method.partition("@")[0] for records in held for method, _ in records}
     pairs = [split_pair(p, known) if isinstance(p, str) else p for p in pairs]
     records = {}
@@ -81,8 +82,8 @@ def main() -> None:
     parser.add_argument("--same-reach", action="store_true", help="smoothness only where both reached as many")
     args = parser.parse_args()
     for folder in args.folders:
-        if not (folder / EPISODES_FILE).exists():
-            raise SystemExit(f"{folder} holds no {EPISODES_FILE}")
+        if not holds_episodes(folder):
+            raise SystemExit(f"{folder} holds no episodes")
         print(code_version(folder))
     print(paired_table(args.folders, args.pairs, args.episodes, args.same_reach))
 

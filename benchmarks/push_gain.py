@@ -21,13 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from redsdf.atomic import atomic_path
-from redsdf.experiments.runner import EPISODES_FILE, episodes_of, read_records
+from redsdf.experiments.runner import episodes_of
+from redsdf.experiments.store import read_episodes
 
 
 def traced(folders: list[Path], methods: list[str]) -> dict[str, dict]:
     """The traced record of each method (its first seed's; METHOD@K from the K-th folder), SystemExit naming what
     is missing."""
-    held = [read_records(folder / EPISODES_FILE) for folder in folders]
+    held = [read_episodes(folder) for folder in folders]
     found = {}
     for method in methods:
         records = [r for _, r in sorted(episodes_of(method, held).items()) if "trace" in r]

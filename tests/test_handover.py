@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from redsdf.experiments.store import read_episodes
 from redsdf.geometry.articulated import load_articulated
 from redsdf.motion.clip import read_clip
 from redsdf.motion.handover import HandoverMotion, HandoverMotionConfig
@@ -42,7 +43,7 @@ def test_handover_end_to_end_keeps_out_of_the_20_cm_level_set(tmp_path, capsys):
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())["summary"]
     assert summary["episodes"] == 1 and summary["handed_over"] == 1 and summary["contacts"] == 0
     assert summary["entered_keep_out_before_final"] == 0 and summary["points_of_interest"] == 132
-    record = json.loads((tmp_path / "run" / "episodes.jsonl").read_text().splitlines()[0])
+    record = read_episodes(tmp_path / "run")[("handover", 0)]
     assert min(record["approach_min_exact"].values()) >= 0.20
     assert record["watchdog"]["braking"] > 0 and record["watchdog"]["stopped"] > 0
     trace = (tmp_path / "run" / "trace.csv").read_text().splitlines()

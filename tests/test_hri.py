@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from redsdf.control.apf import Controller, Obstacle, RepulsionConfig
+from redsdf.experiments.store import read_episodes
 from redsdf.model.primitives import BoxField
 from redsdf.motion import PickPlaceConfig, PickPlaceGenerator, write_clip
 from conftest import assert_close, markdown_rows
@@ -273,8 +274,7 @@ def test_hri_command_end_to_end(tmp_path, capsys, scripted_clips, human_joints):
                  "--clips", str(clips), "--out", str(out), "--workers", "1", "--quiet"])
     assert code == 0
     printed = capsys.readouterr().out
-    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
-    by_key = {(r["method"], r["seed"]): r for r in records}
+    by_key = read_episodes(out)
     assert sorted(by_key) == [("none", 0), ("none", 1), ("redsdf-task", 0), ("redsdf-task", 1)]
     for method in ("none", "redsdf-task"):
         away, touching = by_key[(method, 0)], by_key[(method, 1)]

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from redsdf.errors import InputError
-from redsdf.experiments.runner import EPISODES_FILE, check_setup, identity, method_definitions, run_episodes
+from redsdf.experiments.runner import CODES_FILE, check_setup, identity, method_definitions, run_episodes
+from redsdf.experiments.store import SINGLE_FILE, EpisodeLog, method_file, read_episodes
 
 CALLS: list[tuple[str, int]] = []
 
@@ -26,13 +27,79 @@ def test_a_run_resumes_with_the_episodes_it_lacks_and_keeps_their_order(tmp_path
     first = run_episodes(_episode, setup, ["a", "b"], [0, 1], tmp_path, workers=1, progress=False)
     assert [(r["method"], r["seed"], r["value"]) for r in first] == [("a", 0, 0), ("b", 0, 0), ("a", 1, 3),
                                                                     ("b", 1, 3)]
-    with open(tmp_path / EPISODES_FILE, "a") as log:
+    with open(method_file(tmp_path, "a"), "a") as log:
         log.write('{"method": "a", "se')  # an episode cut short by an interrupt
     CALLS.clear()
     grown = run_episodes(_episode, setup, ["a", "b"], [0, 1, 2], tmp_path, workers=1, progress=False)
     assert sorted(CALLS) == [("a", 2), ("b", 2)]
     assert [r["value"] for r in grown] == [0, 0, 3, 3, 6, 6]
     assert [r["traced"] for r in grown[:2]] == [True, True]  # the first seed keeps its trace
+    assert sorted(seed for _, seed in read_episodes(tmp_path)) == [0, 0, 1, 1, 2, 2], "the cut line is left behind"
+    assert method_file(tmp_path, "a").read_text().splitlines()[-1].startswith('{"method": "a", "seed": 2')
+
+
+def test_each_method_has_a_file_and_a_single_file_of_an_earlier_run_is_split(tmp_path):
+    setup = json.dumps({"factor": 2})
+    old = [{"method": m, "seed": s, "value": 2 * s, "traced": s == 0} for s in (0, 1) for m in ("a", "b:0.1:2")]
+    (tmp_path / SINGLE_FILE).write_text("".join(json.dumps(r) + "\n" for r in old))
+    assert set(read_episodes(tmp_path)) == {(r["method"], r["seed"]) for r in old}
+    CALLS.clear()
+    records = run_episodes(_episode, setup, ["a", "b:0.1:2"], [0, 1, 2], tmp_path, workers=1, progress=False)
+    assert sorted(CALLS) == [("a", 2), ("b:0.1:2", 2)] and len(records) == 6
+    assert not (tmp_path / SINGLE_FILE).exists()
+    assert sorted(p.name for p in (tmp_path / "episodes").iterdir()) == ["a.jsonl", "b%3A0.1%3A2.jsonl"]
+    for method in ("a", "b:0.1:2"):
+        lines = [json.loads(line) for line in method_file(tmp_path, method).read_text().splitlines()]
+        assert [(r["method"], r["seed"]) for r in lines] == [(method, 0), (method, 1), (method, 2)]
+
+
+def test_a_log_appends_after_a_cut_line_on_a_line_of_its_own(tmp_path):
+    path = method_file(tmp_path, "a")
+    path.parent.mkdir()
+    path.write_text('{"method": "a", "seed": 0}\n{"method": "a", "se')
+    with EpisodeLog(tmp_path) as log:
+        log.append({"method": "a", "seed": 1})
+        log.append({"method": "a", "seed": 2})
+    assert sorted(read_episodes(tmp_path)) == [("a", 0), ("a", 1), ("a", 2)]
+
+
+def _setup_of(code: str) -> str:
+    return json.dumps({"factor": 3, "identity": {"code": {"version": "0", "source_sha256": code}}})
+
+
+def _played(setup: str, method: str, seed: int, trace: bool) -> dict:
+    """What a record compares: the steps the episode ran (the set-up's factor times the seed)."""
+    return {**_episode(setup, method, seed, trace), "steps": seed * json.loads(setup)["factor"]}
+
+
+def _played_otherwise(setup: str, method: str, seed: int, trace: bool) -> dict:
+    """Code that runs one step more from seed 1 on."""
+    record = _played(setup, method, seed, trace)
+    return {**record, "steps": record["steps"] + (seed >= 1)}
+
+
+def test_other_code_continues_a_folder_only_after_replaying_its_episodes_alike(tmp_path):
+    """The set-up's code differs: refused, then with carry_over the first seeds replayed and compared."""
+    for folder in (tmp_path / "alike", tmp_path / "unlike"):
+        run_episodes(_played, _setup_of("old"), ["a", "b"], [0, 1, 2], folder, workers=1, progress=False)
+        assert {r["code"] for r in read_episodes(folder).values()} == {"old"}
+        with pytest.raises(InputError, match=r"other code \(source old, this is new.*--carry-over N"):
+            run_episodes(_played, _setup_of("new"), ["a", "b"], [0, 1, 2, 3], folder, workers=1, progress=False)
+        assert not (folder / CODES_FILE).exists()
+    CALLS.clear()
+    records = run_episodes(_played, _setup_of("new"), ["a", "b"], [0, 1, 2, 3], tmp_path / "alike", workers=1,
+                           progress=False, carry_over=2)
+    assert sorted(CALLS) == sorted([("a", 0), ("a", 1), ("b", 0), ("b", 1), ("a", 3), ("b", 3)])
+    assert [r["code"] for r in records] == ["old"] * 6 + ["new"] * 2
+    adopted = json.loads((tmp_path / "alike" / CODES_FILE).read_text())
+    assert adopted == {"new": {"version": "0", "replayed_alike": {"a": [0, 1], "b": [0, 1]}}}
+    CALLS.clear()
+    run_episodes(_played, _setup_of("new"), ["a"], [0, 1, 2, 3, 4], tmp_path / "alike", workers=1, progress=False)
+    assert CALLS == [("a", 4)], "adopted: no replay, no carry_over needed"
+    with pytest.raises(InputError, match=r"plays 2 of 4 replayed episodes .* otherwise \(a seed 1: steps; b seed 1"):
+        run_episodes(_played_otherwise, _setup_of("new"), ["a", "b"], [0, 1, 2, 3], tmp_path / "unlike", workers=1,
+                     progress=False, carry_over=2)
+    assert not (tmp_path / "unlike" / CODES_FILE).exists() and len(read_episodes(tmp_path / "unlike")) == 6
 
 
 def test_another_setup_is_refused_naming_what_differs(tmp_path):

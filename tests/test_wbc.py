@@ -13,6 +13,7 @@ from redsdf.envs.bullet import CONTACT_DEPTH
 from redsdf.envs.wbc import HANDS, JOINTS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import METHODS, parse_method, resolved_methods
 from redsdf.experiments.runner import choose_presets
+from redsdf.experiments.store import method_file, read_episodes
 from redsdf.experiments.wbc import WholeBodyExperimentConfig, _setup, run_episode, run_experiment, summarise
 from conftest import markdown_rows
 
@@ -82,10 +83,11 @@ def test_a_resumed_experiment_equals_an_uninterrupted_one(tmp_path):
     whole = run_experiment(config, tmp_path / "whole", workers=1, progress=False)
     assert [(r["method"], r["seed"]) for r in whole] == [("none", 0), ("spheres-task", 0), ("none", 1),
                                                          ("spheres-task", 1)]
-    log = (tmp_path / "whole" / "episodes.jsonl").read_text().splitlines()
     part = tmp_path / "part"
-    part.mkdir()
-    (part / "episodes.jsonl").write_text("\n".join(log[:2]) + "\n" + log[2][: len(log[2]) // 2])  # cut mid-line
+    for method in ("none", "spheres-task"):
+        log = method_file(tmp_path / "whole", method).read_text().splitlines()
+        method_file(part, method).parent.mkdir(parents=True, exist_ok=True)
+        method_file(part, method).write_text(log[0] + "\n" + log[1][: len(log[1]) // 2])  # seed 1 cut mid-line
     (part / "setup.json").write_text((tmp_path / "whole" / "setup.json").read_text())
     resumed = run_experiment(config, part, workers=1, progress=False)
 
@@ -93,7 +95,7 @@ def test_a_resumed_experiment_equals_an_uninterrupted_one(tmp_path):
         return [{k: v for k, v in r.items() if k not in TIMINGS} for r in records]
 
     assert strip(resumed) == strip(whole)
-    kept = [json.loads(line) for line in (part / "episodes.jsonl").read_text().splitlines()[:2]]
+    kept = [json.loads(method_file(part, m).read_text().splitlines()[0]) for m in ("none", "spheres-task")]
     assert strip(kept) == strip(whole[:2]), "finished episodes are kept, not rerun"
     with pytest.raises(Exception, match="another set-up"):
         run_experiment(WholeBodyExperimentConfig(episodes=1, methods=("none",)), part, workers=1, progress=False)
@@ -167,7 +169,7 @@ def test_wbc_command_end_to_end(tmp_path, capsys, env):
                  "--workers", "1", "--quiet", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
-    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    records = list(read_episodes(out).values())
     assert sorted((r["method"], r["seed"]) for r in records) == [("none", 0), ("none", 1), ("redsdf-cautious", 0),
                                                                  ("redsdf-cautious", 1)]
     for r in records:

@@ -395,7 +395,7 @@ def cmd_wbc(args) -> None:
                                                                 contact_depth=args.contact_depth),
                                        **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
-                           pictures=not args.no_pictures)
+                           pictures=not args.no_pictures, carry_over=args.carry_over)
     print(table, end="")
     print(f"episodes, table and pictures in {args.out}")
 
@@ -420,7 +420,7 @@ def cmd_hri(args) -> None:
                                                             interpolate_person=args.interpolate_person),
                                  **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
-                           pictures=not args.no_pictures)
+                           pictures=not args.no_pictures, carry_over=args.carry_over)
     print(table, end="")
     print(f"episodes, table and pictures in {args.out}")
 
@@ -437,7 +437,7 @@ def cmd_handover(args) -> None:
                                       tracker=tracker, keep_out=args.keep_out, human_model=args.human_model,
                                       threads=args.threads, clips=args.clips)
     summary = run_and_report(config, args.out, workers=args.workers, pictures=not args.no_pictures,
-                             progress=not args.quiet)
+                             progress=not args.quiet, carry_over=args.carry_over)
     print(format_table(summary), end="")
     print(f"episodes, table, the first episode's trace and pictures in {args.out}")
 
@@ -497,6 +497,13 @@ def _add_contact_depth_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--contact-depth", type=float, default=0.0, metavar="M", help="overlaps deeper than this "
                         "are contacts, metres (default 0: any overlap in any physics sub-step; 0.001, the earlier "
                         "tables' 1 mm rule); the tables report both counts either way")
+
+
+def _add_carry_over_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--carry-over", type=int, default=0, metavar="N", help="continue a folder run by other "
+                        "code: first replay its N first seeds of every method under this code, and go on only if "
+                        "every one plays alike (steps, contact, outcome, smoothness; not timings); the code is then "
+                        "kept in the folder's codes.json (default 0: other code is refused)")
 
 
 def _add_height_option(parser: argparse.ArgumentParser) -> None:
@@ -678,6 +685,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_command_shaping_options(wb, WholeBodyExperimentConfig)
     wb.add_argument("--workers", type=int, help="local processes (default: all cores)")
     wb.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
+    _add_carry_over_option(wb)
     wb.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
     wb.add_argument("--quiet", action="store_true", help="no progress bar")
     wb.set_defaults(run=cmd_wbc)
@@ -727,6 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_command_shaping_options(hr, HriExperimentConfig)
     hr.add_argument("--workers", type=int, help="local processes (default: all cores)")
     hr.add_argument("--ray", metavar="ADDRESS", help="run the episodes on this Ray cluster ('local' starts one)")
+    _add_carry_over_option(hr)
     hr.add_argument("--no-pictures", action="store_true", help="only episodes and the table")
     hr.add_argument("--quiet", action="store_true", help="no progress bar")
     hr.set_defaults(run=cmd_hri)
@@ -758,6 +767,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "answered by the per-link human outside its range)")
     ho.add_argument("--threads", type=int, default=1, help="torch threads (timings are reported for this many)")
     _add_height_option(ho)
+    _add_carry_over_option(ho)
     ho.add_argument("--no-pictures", action="store_true", help="only the summary and the trace")
     ho.add_argument("--quiet", action="store_true", help="no progress bar")
     ho.set_defaults(run=cmd_handover)

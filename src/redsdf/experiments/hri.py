@@ -351,14 +351,15 @@ def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress
 
 
 def run_experiment(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True) -> list[dict]:
-    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds."""
+                   ray_address: str | None = None, progress: bool = True, carry_over: int = 0) -> list[dict]:
+    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds (``run_episodes``;
+    ``carry_over``: seeds replayed before this code continues a folder of other code)."""
     out = Path(out)
     workers = workers or os.cpu_count() or 1
     setup = _setup(config, prepare_clips(config, out, workers, progress))
     seeds = list(range(config.seed, config.seed + config.episodes))
     return run_episodes(run_episode, setup, config.methods, seeds, out, workers, ray_address, progress,
-                        definitions=resolved_methods(config.methods, parse_method))
+                        definitions=resolved_methods(config.methods, parse_method), carry_over=carry_over)
 
 
 def summarise(records: list[dict]) -> dict[str, dict]:
@@ -453,14 +454,16 @@ SCENE_CAMERA = {"eye": (0.35, -2.1, 1.85), "look_at": (0.85, -0.15, 0.85), "fov"
 
 
 def run_and_report(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True, pictures: bool = True) -> str:
-    """The experiment and what it leaves in ``out``: episodes.jsonl and .csv, summary.json, table.md and, with
+                   ray_address: str | None = None, progress: bool = True, pictures: bool = True,
+                   carry_over: int = 0) -> str:
+    """The experiment and what it leaves in ``out``: the episodes (``experiments.store``) and their .csv, summary.json, table.md and, with
     ``pictures``, the targets reached per method, the person's 10 cm level set in the scene (paper Fig. 3b) and
     a strip of the first ReDSDF episode. Returns the table."""
     from redsdf.experiments import report
 
     out = Path(out)
-    records = run_experiment(config, out, workers=workers, ray_address=ray_address, progress=progress)
+    records = run_experiment(config, out, workers=workers, ray_address=ray_address, progress=progress,
+                             carry_over=carry_over)
     summary = summarise(records)
     table = format_table(summary, threads=config.threads)
     report.write_csv(records, out / "episodes.csv", columns=CSV_COLUMNS)

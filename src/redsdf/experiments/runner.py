@@ -4,6 +4,7 @@ interrupted experiment resumes; shared by the whole-body and the shared-workspac
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from dataclasses import asdict
@@ -13,12 +14,13 @@ from typing import TYPE_CHECKING, Callable, Iterable
 
 import numpy as np
 
+from redsdf.errors import InputError
 from redsdf.parallel import map_unordered
 
 if TYPE_CHECKING:
     from redsdf.envs.bullet import ControlLoopConfig
 
-EPISODES_FILE = "episodes.jsonl"
+CODES_FILE = "codes.json"  # other code than the set-up's that replayed the folder's episodes alike (``adopt_code``)
 MOVING_TOWARDS = 0.05  # m/s: a robot point closing on what it touched faster than this moved into it; slower, or
 # moving away, it was at rest: ISO/TS 15066 asks that the robot be at rest or slow when a person touches it
 
@@ -83,56 +85,148 @@ def contact_kinds(details: list[dict | None]) -> dict[str, int]:
 
 def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: str | os.PathLike,
                  workers: int | None = None, ray_address: str | None = None, progress: bool = True,
-                 definitions: dict[str, dict] | None = None) -> list[dict]:
-    """``episode(setup, method, seed, trace)`` for every method and seed not yet in out/episodes.jsonl.
+                 definitions: dict[str, dict] | None = None, carry_over: int = 0) -> list[dict]:
+    """``episode(setup, method, seed, trace)`` for every method and seed not yet in folder ``out``
+    (``experiments.store``).
 
     ``episode`` must be a module-level function, pure in its arguments (but for timings), returning a JSON-able
     record with "method" and "seed". Each finished episode is appended at once, so an interrupted run continues
-    with the episodes it had not finished, repeating and losing none. A folder holding another set-up is refused.
-    The first seed's episodes keep their per-step trace (``trace=True``). ``definitions`` (method -> what it
-    resolves to) are kept too, and a method redefined since is refused. Returns all records, in (seed, method)
-    order.
+    with the episodes it had not finished, repeating and losing none. A folder holding another set-up is refused;
+    one run by other code only with ``carry_over`` seeds (``adopt_code``). The first seed's episodes keep their
+    per-step trace (``trace=True``). ``definitions`` (method -> what it resolves to) are kept too, and a method
+    redefined since is refused. Each new record names the code that ran it ("code", the set-up's source hash).
+    Returns all records, in (seed, method) order.
     """
     from tqdm.auto import tqdm
+
+    from redsdf.experiments.store import EpisodeLog, read_episodes, split_single_file
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     methods = list(methods)
-    check_setup(out, setup)
+    try:
+        check_setup(out, setup)
+    except CodeChanged as changed:
+        if carry_over <= 0:
+            raise InputError(f"{changed}; --carry-over N replays its first N seeds of every method under this code "
+                             "and goes on if they play alike") from None
+        adopt_code(episode, setup, out, carry_over, workers, ray_address, progress)
     if definitions:
         method_definitions(out, definitions)
-    done = read_records(out / EPISODES_FILE)
+    split_single_file(out)
+    done = read_episodes(out)
     wanted = [(m, s) for s in seeds for m in methods]
     pending = [(setup, m, s, s == seeds[0]) for m, s in wanted if (m, s) not in done]
+    code = _source_hash(json.loads(setup))
     bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
-    with open(out / EPISODES_FILE, "a") as log:
+    with EpisodeLog(out) as log:
         for record in map_unordered(episode, pending, workers=workers or os.cpu_count() or 1,
                                     ray_address=ray_address):
-            log.write(json.dumps(record) + "\n")
-            log.flush()
+            if code:
+                record = {**record, "code": code}
+            log.append(record)
             done[(record["method"], record["seed"])] = record
             bar.update(1)
     bar.close()
     return [done[key] for key in sorted(wanted, key=lambda k: (k[1], methods.index(k[0])))]
 
 
+class CodeChanged(InputError):
+    """A folder's episodes were run by other code than this, which has not replayed them alike."""
+
+
 def check_setup(out: Path, setup: str) -> None:
     """Keep the set-up (a JSON string) in out/setup.json; InputError naming what differs if the folder holds
-    another one, so that episodes of different settings, models or code never mix in one table."""
+    another one, so that episodes of different settings, models or code never mix in one table. Other code alone
+    is ``CodeChanged``, and is accepted once it has replayed the folder's episodes alike (out/codes.json)."""
     from redsdf.atomic import write_text
-    from redsdf.errors import InputError
 
     path = out / "setup.json"
     wanted = json.loads(setup)
-    if path.exists():
-        held = json.loads(path.read_text())
-        if held != wanted:
-            differ = sorted(k for k in set(held) | set(wanted) if held.get(k) != wanted.get(k))
-            raise InputError(f"{out} holds episodes of another set-up ({', '.join(differ)} differ; see {path}); "
-                             "use a new --out")
-    else:
+    if not path.exists():
         write_text(path, json.dumps(wanted, indent=1))
+        return
+    held = json.loads(path.read_text())
+    if held == wanted:
+        return
+    differ = sorted(k for k in set(held) | set(wanted) if held.get(k) != wanted.get(k))
+    if _without_code(held) != _without_code(wanted):
+        raise InputError(f"{out} holds episodes of another set-up ({', '.join(differ)} differ; see {path}); "
+                         "use a new --out")
+    mine = _source_hash(wanted)
+    if mine not in _adopted(out):
+        raise CodeChanged(f"{out} holds episodes of other code (source {_source_hash(held)}, this is {mine}; see "
+                          f"{path})")
+
+
+def adopt_code(episode: Callable, setup: str, out: Path, seeds_per_method: int, workers: int | None = None,
+               ray_address: str | None = None, progress: bool = True) -> None:
+    """Let this code (``setup``'s source hash) continue a folder run by other code: replay the first
+    ``seeds_per_method`` seeds of every method the folder holds and compare what each episode did (not its
+    timings, ``episode_differences``). All alike, the code is kept in out/codes.json with the episodes it
+    replayed; otherwise InputError naming those that differ, and the folder is left as it was."""
+    from tqdm.auto import tqdm
+
+    from redsdf.atomic import write_text
+    from redsdf.experiments.store import read_episodes
+
+    held = read_episodes(out)
+    if not held:
+        raise InputError(f"{out} holds no episodes to replay under this code; use a new --out")
+    first = min(seed for _, seed in held)  # the seed whose episodes were traced
+    replayed: dict[str, list[int]] = {}
+    for method, seed in sorted(held, key=lambda k: (k[1], k[0])):
+        if len(replayed.setdefault(method, [])) < seeds_per_method:
+            replayed[method].append(seed)
+    tasks = [(setup, m, s, s == first) for m, seeds in replayed.items() for s in seeds]
+    differing = []
+    bar = tqdm(total=len(tasks), desc="replaying", unit="episode", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True)
+    for record in map_unordered(episode, tasks, workers=workers or os.cpu_count() or 1, ray_address=ray_address):
+        key = (record["method"], record["seed"])
+        fields = episode_differences(held[key], record)
+        if fields:
+            differing.append(f"{key[0]} seed {key[1]}: {', '.join(fields)}")
+        bar.update(1)
+    bar.close()
+    if differing:
+        raise InputError(f"this code plays {len(differing)} of {len(tasks)} replayed episodes of {out} otherwise "
+                         f"({'; '.join(sorted(differing)[:3])}); use a new --out")
+    wanted = json.loads(setup)
+    adopted = {**_adopted(out), _source_hash(wanted): {"version": wanted["identity"]["code"]["version"],
+                                                       "replayed_alike": replayed}}
+    write_text(out / CODES_FILE, json.dumps(adopted, indent=1, sort_keys=True))
+
+
+COMPARED = ("steps", "collision", "collision_detail", "success", "targets_reached", "smoothness", "smoothness_terms")
+
+
+def episode_differences(a: dict, b: dict) -> list[str]:
+    """The fields of ``COMPARED`` (what an episode did, not its timings) in which two records of one episode
+    differ, numbers to 1e-9 relative."""
+    def same(x, y) -> bool:
+        if isinstance(x, dict) and isinstance(y, dict):
+            return x.keys() == y.keys() and all(same(x[k], y[k]) for k in x)
+        if isinstance(x, float) or isinstance(y, float):
+            return isinstance(x, (int, float)) and isinstance(y, (int, float)) and math.isclose(x, y, rel_tol=1e-9)
+        return x == y
+
+    return [name for name in COMPARED if not same(a.get(name), b.get(name))]
+
+
+def _source_hash(setup: dict) -> str | None:
+    return setup.get("identity", {}).get("code", {}).get("source_sha256")
+
+
+def _without_code(setup: dict) -> dict:
+    identity = {k: v for k, v in setup.get("identity", {}).items() if k != "code"}
+    return {**setup, "identity": identity}
+
+
+def _adopted(out: Path) -> dict[str, dict]:
+    path = out / CODES_FILE
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def exempt_pairs(env_type: type, task: ControlLoopConfig) -> list[list[str]]:
@@ -185,7 +279,6 @@ def method_definitions(out: Path, definitions: dict[str, dict]) -> None:
     """Keep each method's resolved definition (its distance model and repulsion) in out/methods.json; InputError
     if a method already run there is now defined otherwise (a preset changed), so its episodes would mix."""
     from redsdf.atomic import write_text
-    from redsdf.errors import InputError
 
     path = out / "methods.json"
     held = json.loads(path.read_text()) if path.exists() else {}
@@ -196,23 +289,12 @@ def method_definitions(out: Path, definitions: dict[str, dict]) -> None:
     write_text(path, json.dumps({**held, **definitions}, indent=1, sort_keys=True))
 
 
-def read_records(path: Path) -> dict[tuple[str, int], dict]:
-    """Finished episodes by (method, seed); a last line cut short by an interrupt is ignored (and rerun)."""
-    records = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            records[(record["method"], record["seed"])] = record
-    return records
-
-
 def tuning_records(out: str | os.PathLike, methods: Iterable[str], first_seed: int, episodes: int) -> list[dict]:
     """The stored episodes of a tuning folder ``out`` for ``methods`` on seeds ``first_seed`` to ``first_seed +
     episodes - 1``, whatever code ran them (a tuning script's ``--picks-only``); ValueError if it holds none."""
-    wanted, held = set(methods), read_records(Path(out) / EPISODES_FILE).values()
+    from redsdf.experiments.store import read_episodes
+
+    wanted, held = set(methods), read_episodes(out).values()
     records = [r for r in held if r["method"] in wanted and first_seed <= r["seed"] < first_seed + episodes]
     if not records:
         raise ValueError(f"{out} holds no tuning episodes")
@@ -220,7 +302,7 @@ def tuning_records(out: str | os.PathLike, methods: Iterable[str], first_seed: i
 
 
 def episodes_of(name: str, held: list[dict[tuple[str, int], dict]]) -> dict[int, dict]:
-    """Seed -> record of method ``name`` among several run folders' records (``read_records`` each, in order):
+    """Seed -> record of method ``name`` among several run folders' records (``store.read_episodes`` each, in order):
     METHOD from the first folder holding it, METHOD@K from the K-th (counted from 1); {} where none does."""
     method, _, index = name.rpartition("@")
     if method and index.isdigit() and 1 <= int(index) <= len(held):
@@ -252,7 +334,6 @@ def paired(records: dict[tuple[str, int], dict], a: str, b: str, seeds: set[int]
     contact-free episodes; this one judges both on the same seeds. ``same_reach`` keeps for the smoothness only
     the seeds where both also reached as many targets (or both succeeded or failed): each target reached is a
     turn of the command that the smoothness counts, so a method reaching more is charged for it."""
-    from redsdf.errors import InputError
 
     ran = {method: {s for m, s in records if m == method} for method in (a, b)}
     both = sorted(ran[a] & ran[b] & (ran[a] if seeds is None else seeds))

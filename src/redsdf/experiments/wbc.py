@@ -152,12 +152,13 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
 
 
 def run_experiment(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True) -> list[dict]:
-    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds (``run_episodes``).
-    Returns the records of all episodes, in (seed, method) order."""
+                   ray_address: str | None = None, progress: bool = True, carry_over: int = 0) -> list[dict]:
+    """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds (``run_episodes``;
+    ``carry_over``: seeds replayed before this code continues a folder of other code). Returns the records of all
+    episodes, in (seed, method) order."""
     seeds = list(range(config.seed, config.seed + config.episodes))
     return run_episodes(run_episode, _setup(config), config.methods, seeds, out, workers, ray_address, progress,
-                        definitions=resolved_methods(config.methods, parse_method))
+                        definitions=resolved_methods(config.methods, parse_method), carry_over=carry_over)
 
 
 def summarise(records: list[dict]) -> dict[str, dict]:
@@ -218,14 +219,16 @@ def traced_episode(config: WholeBodyExperimentConfig, method: str, seed: int, fr
 
 
 def run_and_report(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True, pictures: bool = True) -> str:
-    """The experiment and everything it leaves in ``out``: episodes.jsonl and .csv, summary.json, table.md and,
+                   ray_address: str | None = None, progress: bool = True, pictures: bool = True,
+                   carry_over: int = 0) -> str:
+    """The experiment and everything it leaves in ``out``: the episodes (``experiments.store``) and their .csv, summary.json, table.md and,
     with ``pictures``, the distributions, the nearest distance over one episode per method and a strip of the
     first ReDSDF episode. Returns the table."""
     from redsdf.experiments import report
 
     out = Path(out)
-    records = run_experiment(config, out, workers=workers, ray_address=ray_address, progress=progress)
+    records = run_experiment(config, out, workers=workers, ray_address=ray_address, progress=progress,
+                             carry_over=carry_over)
     summary = summarise(records)
     table = format_table(summary, threads=config.threads)
     report.write_csv(records, out / "episodes.csv")

@@ -62,8 +62,9 @@ def handover_episode(setup: str, method: str, seed: int, trace: bool) -> dict:
 
 
 def run_and_report(config: HandoverExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   pictures: bool = True, progress: bool = True) -> dict:
-    """The episodes and what they leave in ``out``: episodes.jsonl (resumable) and .csv, summary.json, table.md,
+                   pictures: bool = True, progress: bool = True, carry_over: int = 0) -> dict:
+    """The episodes and what they leave in ``out``: the episodes (resumable, ``experiments.store``; ``carry_over``
+    as ``run_episodes``) and their .csv, summary.json, table.md,
     the first episode's trace.csv and, with ``pictures``, its approach strip, distances over time and the
     person's keep-out level set as a red cloud in the scene (paper Fig. 1). Returns the summary."""
     from redsdf.experiments import report
@@ -72,7 +73,8 @@ def run_and_report(config: HandoverExperimentConfig, out: str | os.PathLike, wor
     out = Path(out)
     seeds = list(range(config.seed, config.seed + config.episodes))
     records = run_episodes(handover_episode, _setup(config), ["handover"], seeds, out,
-                           workers=workers or min(os.cpu_count() or 1, config.episodes), progress=progress)
+                           workers=workers or min(os.cpu_count() or 1, config.episodes), progress=progress,
+                           carry_over=carry_over)
     first = next(r for r in records if r["seed"] == config.seed)
     report.write_csv(first["trace"], out / "trace.csv", columns=TRACE_COLUMNS)
     summary = summarise_episodes(records, config)
