@@ -6,8 +6,8 @@ For every (method, seed) that both folders hold, compares what the episode did (
 the contact that ended it, the targets reached or the success, the smoothness and its split. Prints the count of
 episodes alike and each that differs, and exits non-zero if any does: a change of code meant not to alter the
 controller's behaviour (a new option, a faster query) is checked this way before episodes of the two commits are
-set side by side (``benchmarks/paired.py``); ``--carry-over N`` makes the same check (``experiments.runner.episode_differences``)
-before other code continues a folder.
+set side by side (``benchmarks/paired.py``); ``--carry-over N`` makes the same check
+(``experiments.runner.episode_differences``) before other code continues a folder.
 """
 
 from __future__ import annotations

@@ -131,6 +131,18 @@ def test_identity_follows_the_weights_of_the_models(tmp_path):
     assert after["code"] == before["code"]
 
 
+def test_the_code_key_follows_the_code_not_its_documentation():
+    from redsdf.experiments.runner import code_lines
+
+    module = 'r"""A module, \u03b1."""\n\nimport math\n\n\ndef f(x):\n    """Half of ``x`` \u00b1 0."""\n' \
+             '    # a comment\n    return x / 2  # trailing\n\n\nclass A:\n    """Doc."""; y = 1\n'
+    assert code_lines(module) == 'import math\ndef f(x):\n    return x / 2  # trailing\nclass A:\n' \
+                                 '    """Doc."""; y = 1'
+    documented = module.replace("Half of", "One half of").replace("a comment", "why").replace("\n\n\n", "\n\n")
+    assert code_lines(documented) == code_lines(module)
+    assert code_lines(module.replace("x / 2", "x / 3")) != code_lines(module)
+
+
 def test_metrics_on_hand_computed_episodes():
     """Step times, contact counts and the shared metrics of three made-up episodes, computed by hand."""
     from redsdf.experiments.runner import (LENIENT, collision_counts, control_metrics, lenient_mean, mean_ci,

@@ -456,9 +456,9 @@ SCENE_CAMERA = {"eye": (0.35, -2.1, 1.85), "look_at": (0.85, -0.15, 0.85), "fov"
 def run_and_report(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
                    ray_address: str | None = None, progress: bool = True, pictures: bool = True,
                    carry_over: int = 0) -> str:
-    """The experiment and what it leaves in ``out``: the episodes (``experiments.store``) and their .csv, summary.json, table.md and, with
-    ``pictures``, the targets reached per method, the person's 10 cm level set in the scene (paper Fig. 3b) and
-    a strip of the first ReDSDF episode. Returns the table."""
+    """The experiment and what it leaves in ``out``: the episodes (``experiments.store``) and their .csv,
+    summary.json, table.md and, with ``pictures``, the targets reached per method, the person's 10 cm level set in
+    the scene (paper Fig. 3b) and a strip of the first ReDSDF episode. Returns the table."""
     from redsdf.experiments import report
 
     out = Path(out)

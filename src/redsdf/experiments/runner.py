@@ -256,8 +256,8 @@ def check_exempt_pairs(env, listed: list[list[str]]) -> None:
 
 
 def identity(models: dict[str, str]) -> dict:
-    """What an experiment's episodes depend on beyond its settings: the code (a hash of the package's source and
-    its version) and each named model's weights (``models``: role -> a shipped name or folder; "" for none)."""
+    """What an experiment's episodes depend on beyond its settings: the code (a hash of the package's source,
+    ``code_lines`` of each module, and its version) and each named model's weights (``models``: role -> a shipped name or folder; "" for none)."""
     import hashlib
 
     import redsdf
@@ -266,13 +266,37 @@ def identity(models: dict[str, str]) -> dict:
     source = Path(redsdf.__file__).parent
     code = hashlib.sha256()
     for path in sorted(source.rglob("*.py")):
-        code.update(str(path.relative_to(source)).encode() + b"\0" + path.read_bytes())
+        code.update(str(path.relative_to(source)).encode() + b"\0" + code_lines(path.read_text()).encode())
     weights = {}
     for role, name in sorted(models.items()):
         files = sorted(resolve(name).glob("model.*")) if name else []
         weights[role] = {"name": name, "sha256": hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()
                          [:16] if files else None}
     return {"code": {"version": redsdf.__version__, "source_sha256": code.hexdigest()[:16]}, "models": weights}
+
+
+def code_lines(source: str) -> str:
+    """A module's source without its docstrings, comment lines and blank lines: what ``identity`` hashes, so that
+    an edit of the documentation alone leaves a folder's code as it was. Read from the text (the syntax tree only
+    places the docstrings), so the same source gives the same lines under any Python."""
+    import ast
+
+    lines = source.splitlines()
+    dropped: set[int] = set()
+    for node in ast.walk(ast.parse(source)):
+        body = getattr(node, "body", None)
+        if not isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) or not body:
+            continue
+        first = body[0]
+        if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+            span = range(first.lineno - 1, first.end_lineno)
+            # the offsets count UTF-8 bytes
+            whole_lines = not lines[span[0]].encode()[:first.col_offset].strip() and \
+                not lines[span[-1]].encode()[first.end_col_offset:].strip()
+            if whole_lines:  # a docstring sharing a line with code stays, and the code with it
+                dropped.update(span)
+    return "\n".join(line.rstrip() for i, line in enumerate(lines)
+                     if i not in dropped and line.strip() and not line.lstrip().startswith("#"))
 
 
 def method_definitions(out: Path, definitions: dict[str, dict]) -> None:

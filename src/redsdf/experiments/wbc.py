@@ -221,9 +221,9 @@ def traced_episode(config: WholeBodyExperimentConfig, method: str, seed: int, fr
 def run_and_report(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
                    ray_address: str | None = None, progress: bool = True, pictures: bool = True,
                    carry_over: int = 0) -> str:
-    """The experiment and everything it leaves in ``out``: the episodes (``experiments.store``) and their .csv, summary.json, table.md and,
-    with ``pictures``, the distributions, the nearest distance over one episode per method and a strip of the
-    first ReDSDF episode. Returns the table."""
+    """The experiment and everything it leaves in ``out``: the episodes (``experiments.store``) and their .csv,
+    summary.json, table.md and, with ``pictures``, the distributions, the nearest distance over one episode per
+    method and a strip of the first ReDSDF episode. Returns the table."""
     from redsdf.experiments import report
 
     out = Path(out)
