@@ -381,3 +381,17 @@ def test_the_quick_start_has_python_and_command_line_steps():
 @pytest.mark.parametrize("line", [line for line, _, _ in STEPS], ids=[f"README.md:{line}" for line, _, _ in STEPS])
 def test_quick_start_step_runs(quick_start_run, line):
     assert quick_start_run[line] is None, f"README.md:{line}: {quick_start_run[line]}"
+
+
+def test_the_kept_result_folders_read_and_stay_small():
+    """Every folder under results/ holds a set-up and episodes that read back, in files a repository keeps (one
+    file per method: none near the 6 MB a tracked file may have)."""
+    from redsdf.experiments.store import holds_episodes, read_episodes
+
+    folders = [f for f in (ROOT / "results").iterdir() if f.is_dir()]
+    assert folders
+    for folder in folders:
+        assert (folder / "setup.json").exists() and holds_episodes(folder), folder
+        assert read_episodes(folder), folder
+    for path in (ROOT / "results").rglob("*"):
+        assert not path.is_file() or path.stat().st_size < 5_000_000, path
