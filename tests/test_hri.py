@@ -332,3 +332,22 @@ def test_tune_hri_picks_by_all_contacts_or_by_the_persons_alone(tmp_path):
     empty = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "none"), "--picks-only"],
                            capture_output=True, text=True)
     assert empty.returncode != 0 and "holds no tuning episodes" in empty.stderr
+
+
+def test_a_folder_of_generated_clips_grows_where_it_was_moved(tmp_path):
+    """A results folder kept in git is grown from another checkout: its set-up names the generated clips by their
+    folder in it, not by this machine's path, and the moved folder takes the next seed beside the held one."""
+    from redsdf.envs.hri import SharedWorkspaceConfig
+    from redsdf.experiments.hri import HriExperimentConfig, run_experiment
+
+    task = SharedWorkspaceConfig(episode_s=SHORT_S)
+    run_experiment(HriExperimentConfig(episodes=1, methods=("none",), task=task), tmp_path / "here", workers=1,
+                   progress=False)
+    setup = json.loads((tmp_path / "here" / "setup.json").read_text())
+    assert setup["clips"] == {"generated": "clips"} and "local" not in setup
+    held = read_episodes(tmp_path / "here")[("none", 0)]
+    (tmp_path / "here").rename(tmp_path / "there")
+    records = run_experiment(HriExperimentConfig(episodes=2, methods=("none",), task=task), tmp_path / "there",
+                             workers=1, progress=False)
+    assert [(r["method"], r["seed"]) for r in records] == [("none", 0), ("none", 1)] and records[0] == held
+    assert (tmp_path / "there" / "clips").is_dir()

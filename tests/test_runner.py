@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from redsdf.errors import InputError
-from redsdf.experiments.runner import CODES_FILE, check_setup, identity, method_definitions, run_episodes
+from redsdf.experiments.runner import CODES_FILE, LOCAL, check_setup, identity, method_definitions, run_episodes
 from redsdf.experiments.store import SINGLE_FILE, EpisodeLog, method_file, read_episodes
 
 CALLS: list[tuple[str, int]] = []
@@ -107,6 +107,16 @@ def test_another_setup_is_refused_naming_what_differs(tmp_path):
     check_setup(tmp_path, json.dumps({"threads": 1, "task": {"drive": "position"}}))  # the same, reordered
     with pytest.raises(InputError, match=r"\(task differ"):
         check_setup(tmp_path, json.dumps({"task": {"drive": "velocity"}, "threads": 1}))
+
+
+def test_where_a_machine_keeps_the_inputs_is_not_the_setup(tmp_path):
+    """The set-up's ``LOCAL`` paths reach the episodes but are neither kept in setup.json nor compared, so that a
+    folder moved to another checkout still takes the run that made it."""
+    check_setup(tmp_path, json.dumps({"threads": 1, LOCAL: {"clips": "/one/checkout/clips"}}))
+    check_setup(tmp_path, json.dumps({"threads": 1, LOCAL: {"clips": "/another/checkout/clips"}}))
+    assert json.loads((tmp_path / "setup.json").read_text()) == {"threads": 1}
+    with pytest.raises(InputError, match=r"\(threads differ"):
+        check_setup(tmp_path, json.dumps({"threads": 2, LOCAL: {"clips": "/one/checkout/clips"}}))
 
 
 def test_a_redefined_method_is_refused_and_a_new_one_is_kept(tmp_path):

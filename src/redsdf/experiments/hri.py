@@ -29,7 +29,7 @@ from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, Share
 from redsdf.experiments.methods import PERSON_LINKS, CommandShaping, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import TASK_PERLINK, resolved_methods
-from redsdf.experiments.runner import (LENIENT, check_exempt_pairs, collision_counts, collision_rows,
+from redsdf.experiments.runner import (LENIENT, LOCAL, check_exempt_pairs, collision_counts, collision_rows,
                                       contact_kinds, contact_record, control_metrics, control_rows, exempt_pairs,
                                       identity, lenient_mean, lenient_outcome, markdown_table, mean_ci,
                                       plus_minus, run_episodes, run_on_depth, step_times)
@@ -208,14 +208,19 @@ def _controller(setup: str, method: str) -> Controller:
 
 def _setup(config: HriExperimentConfig, clips: dict) -> str:
     """The set-up every episode of an experiment shares, as a JSON string: the task, the points, the models and
-    where the clips come from (``prepare_clips``), the code's and the models' identity (``runner.identity``), but
-    not the methods or the number of episodes, so a run can grow."""
+    where the clips come from (``prepare_clips``; generated ones by their folder's name in the experiment folder,
+    its path on this machine under ``runner.LOCAL``), the code's and the models' identity (``runner.identity``),
+    but not the methods or the number of episodes, so a run can grow."""
     values = config.to_dict()
     kept = {k: values[k] for k in ("task", "poi", "self_model", "human_model", "human_fallback", "threads", "seed",
                                    "combine", "separation", "profile", "max_acceleration", "max_jerk")}
     models = {"self": config.self_model, "human": config.human_model, "fallback": config.human_fallback or ""}
+    local = {}
+    if "generated" in clips:  # kept by their folder's name in the experiment folder, which may move
+        local["clips"] = clips["generated"]
+        clips = {**clips, "generated": Path(clips["generated"]).name}
     return json.dumps({**kept, "clips": clips, "exempt_pairs": exempt_pairs(SharedWorkspaceEnv, config.task),
-                       "identity": identity(models)}, sort_keys=True)
+                       "identity": identity(models), LOCAL: local}, sort_keys=True)
 
 
 def episode_clip(setup: str, seed: int) -> tuple[str, Clip, Clamped]:
@@ -229,7 +234,7 @@ def episode_clip(setup: str, seed: int) -> tuple[str, Clip, Clamped]:
     else:
         from redsdf.motion.pick_place import clip_file
 
-        path = clip_file(clips["generated"], seed, clips.get("motion", "pick-place"))
+        path = clip_file(values[LOCAL]["clips"], seed, clips.get("motion", "pick-place"))
     human = _scene(setup)[0].human_body
     clip, clamped = clamp_to_limits(read_clip(path).for_body(human.joint_names), human.limits, path.stem)
     return path.stem, clip, clamped

@@ -21,6 +21,8 @@ if TYPE_CHECKING:
     from redsdf.envs.bullet import ControlLoopConfig
 
 CODES_FILE = "codes.json"  # other code than the set-up's that replayed the folder's episodes alike (``adopt_code``)
+LOCAL = "local"  # a set-up's key for where this machine keeps what the episodes read (absolute paths): the episodes
+# get it, the folder's identity leaves it out, so that a folder kept in git grows from any checkout
 MOVING_TOWARDS = 0.05  # m/s: a robot point closing on what it touched faster than this moved into it; slower, or
 # moving away, it was at rest: ISO/TS 15066 asks that the robot be at rest or slow when a person touches it
 
@@ -139,11 +141,13 @@ class CodeChanged(InputError):
 def check_setup(out: Path, setup: str) -> None:
     """Keep the set-up (a JSON string) in out/setup.json; InputError naming what differs if the folder holds
     another one, so that episodes of different settings, models or code never mix in one table. Other code alone
-    is ``CodeChanged``, and is accepted once it has replayed the folder's episodes alike (out/codes.json)."""
+    is ``CodeChanged``, and is accepted once it has replayed the folder's episodes alike (out/codes.json). The
+    set-up's ``LOCAL`` paths are neither kept nor compared."""
     from redsdf.atomic import write_text
 
     path = out / "setup.json"
     wanted = json.loads(setup)
+    wanted.pop(LOCAL, None)
     if not path.exists():
         write_text(path, json.dumps(wanted, indent=1))
         return
