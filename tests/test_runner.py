@@ -102,6 +102,28 @@ def test_other_code_continues_a_folder_only_after_replaying_its_episodes_alike(t
     assert not (tmp_path / "unlike" / CODES_FILE).exists() and len(read_episodes(tmp_path / "unlike")) == 6
 
 
+def test_other_code_reads_a_folder_holding_every_episode_asked_for_and_runs_none(tmp_path):
+    """A kept folder's table from any checkout: all its episodes held, other code replays and adds nothing (its
+    episodes would differ here: ``_played_otherwise``); the presets are still checked, and one missing episode
+    asks for the replay again."""
+    definitions = {"a": {"kappa": 0.1}, "b": {"kappa": 0.2}}
+    run_episodes(_played, _setup_of("old"), ["a", "b"], [0, 1, 2], tmp_path, workers=1, progress=False,
+                 definitions=definitions)
+    files = {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()}
+    CALLS.clear()
+    records = run_episodes(_played_otherwise, _setup_of("new"), ["a"], [0, 1, 2], tmp_path, workers=1,
+                           progress=False, definitions={"a": {"kappa": 0.1}})
+    assert CALLS == [] and [(r["seed"], r["steps"], r["code"]) for r in records] == [(0, 0, "old"), (1, 3, "old"),
+                                                                                      (2, 6, "old")]
+    assert {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()} == files
+    with pytest.raises(InputError, match="defined otherwise"):
+        run_episodes(_played, _setup_of("new"), ["a"], [0, 1], tmp_path, workers=1, progress=False,
+                     definitions={"a": {"kappa": 0.3}})
+    with pytest.raises(InputError, match="other code.*--carry-over N"):
+        run_episodes(_played, _setup_of("new"), ["a"], [0, 1, 2, 3], tmp_path, workers=1, progress=False)
+    assert CALLS == []
+
+
 def test_another_setup_is_refused_naming_what_differs(tmp_path):
     check_setup(tmp_path, json.dumps({"task": {"drive": "position"}, "threads": 1}))
     check_setup(tmp_path, json.dumps({"threads": 1, "task": {"drive": "position"}}))  # the same, reordered

@@ -97,7 +97,8 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     one run by other code only with ``carry_over`` seeds (``adopt_code``). The first seed's episodes keep their
     per-step trace (``trace=True``). ``definitions`` (method -> what it resolves to) are kept too, and a method
     redefined since is refused. Each new record names the code that ran it ("code", the set-up's source hash).
-    Returns all records, in (seed, method) order.
+    Where the folder holds every episode asked for, other code reads them without replaying any (it runs none):
+    any checkout writes a kept folder's table. Returns all records, in (seed, method) order.
     """
     from tqdm.auto import tqdm
 
@@ -106,18 +107,23 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     methods = list(methods)
+    wanted = [(m, s) for s in seeds for m in methods]
+    reading_only = False  # other code, every episode held: they are read, and none of this code joins them
     try:
         check_setup(out, setup)
     except CodeChanged as changed:
-        if carry_over <= 0:
+        reading_only = not set(wanted) - set(read_episodes(out))
+        if not reading_only and carry_over <= 0:
             raise InputError(f"{changed}; --carry-over N replays its first N seeds of every method under this code "
                              "and goes on if they play alike") from None
-        adopt_code(episode, setup, out, carry_over, workers, ray_address, progress)
+        if not reading_only:
+            adopt_code(episode, setup, out, carry_over, workers, ray_address, progress)
     if definitions:
         method_definitions(out, definitions)
+    if reading_only:
+        return _held_in_order(read_episodes(out), wanted, methods)
     split_single_file(out)
     done = read_episodes(out)
-    wanted = [(m, s) for s in seeds for m in methods]
     pending = [(setup, m, s, s == seeds[0]) for m, s in wanted if (m, s) not in done]
     code = _source_hash(json.loads(setup))
     bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
@@ -131,6 +137,11 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
             done[(record["method"], record["seed"])] = record
             bar.update(1)
     bar.close()
+    return _held_in_order(done, wanted, methods)
+
+
+def _held_in_order(done: dict, wanted: list[tuple[str, int]], methods: list[str]) -> list[dict]:
+    """The records of ``wanted`` (method, seed) in (seed, method) order."""
     return [done[key] for key in sorted(wanted, key=lambda k: (k[1], methods.index(k[0])))]
 
 
