@@ -502,3 +502,17 @@ def test_demo_table_is_min_over_its_urdf_boxes(table):
     d, _ = ExactDistance(table)(x)
     _assert_close(d, expected, VALUE_TOL, x, "table vs min over its URDF boxes")
     _assert_sign(d, expected, x, "table sign")
+
+
+def test_a_fingerprint_does_not_turn_on_the_last_bits_of_a_cad_mesh():
+    """A CAD part's coordinates in hundredths of a millimetre sit on 0.1 mm rounding boundaries, where the last
+    bits of a loader's or the kinematics' arithmetic (which differ between kinds of CPU) would pick the side: the
+    fingerprint stays the same under such bits, and still tells a part 0.1 mm larger apart."""
+    part = trimesh.creation.box(extents=(0.0247, 0.0123, 0.0345))  # corners at 12.35, 6.15, 17.25 mm
+    assert (np.round(part.vertices * (1 + 4e-16), 4) != np.round(part.vertices * (1 - 4e-16), 4)).any(), \
+        "the premise: plain rounding to 0.1 mm turns on the last bits here"
+    fingerprints = {Body("part", (trimesh.Trimesh(part.vertices * (1 + e), part.faces),)).fingerprint
+                    for e in (-4e-16, 0.0, 4e-16)}
+    assert len(fingerprints) == 1
+    larger = trimesh.creation.box(extents=(0.0249, 0.0123, 0.0345))
+    assert Body("part", (larger,)).fingerprint not in fingerprints

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from redsdf.errors import InputError
-from redsdf.experiments.runner import CODES_FILE, LOCAL, check_setup, identity, method_definitions, run_episodes
+from redsdf.experiments.runner import (CODES_FILE, LOCAL, check_setup, identity, machine, method_definitions,
+                                      run_episodes)
 from redsdf.experiments.store import SINGLE_FILE, EpisodeLog, method_file, read_episodes
 
 CALLS: list[tuple[str, int]] = []
@@ -100,6 +101,22 @@ def test_other_code_continues_a_folder_only_after_replaying_its_episodes_alike(t
         run_episodes(_played_otherwise, _setup_of("new"), ["a", "b"], [0, 1, 2, 3], tmp_path / "unlike", workers=1,
                      progress=False, carry_over=2)
     assert not (tmp_path / "unlike" / CODES_FILE).exists() and len(read_episodes(tmp_path / "unlike")) == 6
+
+
+def test_a_replay_refused_names_the_machine_the_held_episodes_ran_on(tmp_path):
+    """Each record names its machine's CPU; a replay that differs from episodes of another CPU says so, as the
+    likely cause (an episode replays alike only on the kind of CPU that ran it)."""
+    run_episodes(_played, _setup_of("old"), ["a"], [0, 1], tmp_path, workers=1, progress=False)
+    assert {r["machine"] for r in read_episodes(tmp_path).values()} == {machine()} and machine()
+    with pytest.raises(InputError) as same_machine:
+        run_episodes(_played_otherwise, _setup_of("new"), ["a"], [0, 1, 2], tmp_path, workers=1, progress=False,
+                     carry_over=2)
+    assert "ran on" not in str(same_machine.value)
+    path = method_file(tmp_path, "a")
+    path.write_text(path.read_text().replace(json.dumps(machine()), '"Another CPU"'))
+    with pytest.raises(InputError, match=r"plays 1 of 2 .*held episodes ran on Another CPU, this is .*kind of CPU"):
+        run_episodes(_played_otherwise, _setup_of("new"), ["a"], [0, 1, 2], tmp_path, workers=1, progress=False,
+                     carry_over=2)
 
 
 def test_other_code_reads_a_folder_holding_every_episode_asked_for_and_runs_none(tmp_path):

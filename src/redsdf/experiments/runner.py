@@ -96,7 +96,8 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     with the episodes it had not finished, repeating and losing none. A folder holding another set-up is refused;
     one run by other code only with ``carry_over`` seeds (``adopt_code``). The first seed's episodes keep their
     per-step trace (``trace=True``). ``definitions`` (method -> what it resolves to) are kept too, and a method
-    redefined since is refused. Each new record names the code that ran it ("code", the set-up's source hash).
+    redefined since is refused. Each new record names the code that ran it ("code", the set-up's source hash) and
+    the machine's CPU ("machine", ``machine``).
     Where the folder holds every episode asked for, other code reads them without replaying any (it runs none):
     any checkout writes a kept folder's table. Returns all records, in (seed, method) order.
     """
@@ -125,14 +126,13 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     split_single_file(out)
     done = read_episodes(out)
     pending = [(setup, m, s, s == seeds[0]) for m, s in wanted if (m, s) not in done]
-    code = _source_hash(json.loads(setup))
+    code, here = _source_hash(json.loads(setup)), machine()
     bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
     with EpisodeLog(out) as log:
         for record in map_unordered(episode, pending, workers=workers or os.cpu_count() or 1,
                                     ray_address=ray_address):
-            if code:
-                record = {**record, "code": code}
+            record = {**record, **({"code": code} if code else {}), "machine": here}
             log.append(record)
             done[(record["method"], record["seed"])] = record
             bar.update(1)
@@ -175,6 +175,21 @@ def check_setup(out: Path, setup: str) -> None:
                           f"{path})")
 
 
+def machine() -> str:
+    """This machine's CPU as /proc/cpuinfo names it (else the platform's), which each new record keeps: the same
+    code plays a seed's episode alike on one kind of CPU, not across kinds (float rounding, amplified by the
+    contact-rich pushes)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def adopt_code(episode: Callable, setup: str, out: Path, seeds_per_method: int, workers: int | None = None,
                ray_address: str | None = None, progress: bool = True) -> None:
     """Let this code (``setup``'s source hash) continue a folder run by other code: replay the first
@@ -206,8 +221,11 @@ def adopt_code(episode: Callable, setup: str, out: Path, seeds_per_method: int, 
         bar.update(1)
     bar.close()
     if differing:
+        ran_on = sorted({held[(m, s)].get("machine", "a machine not recorded") for _, m, s, _ in tasks} - {machine()})
+        elsewhere = (f"; the held episodes ran on {', '.join(ran_on)}, this is {machine()}: an episode replays alike "
+                     f"only on the kind of CPU that ran it" if ran_on else "")
         raise InputError(f"this code plays {len(differing)} of {len(tasks)} replayed episodes of {out} otherwise "
-                         f"({'; '.join(sorted(differing)[:3])}); use a new --out")
+                         f"({'; '.join(sorted(differing)[:3])}){elsewhere}; use a new --out")
     wanted = json.loads(setup)
     adopted = {**_adopted(out), _source_hash(wanted): {"version": wanted["identity"]["code"]["version"],
                                                        "replayed_alike": replayed}}
@@ -272,7 +290,8 @@ def check_exempt_pairs(env, listed: list[list[str]]) -> None:
 
 def identity(models: dict[str, str]) -> dict:
     """What an experiment's episodes depend on beyond its settings: the code (a hash of the package's source,
-    ``code_lines`` of each module, and its version) and each named model's weights (``models``: role -> a shipped name or folder; "" for none)."""
+    ``code_lines`` of each module, and its version) and each named model's weights (``models``: role -> a shipped
+    name or folder; "" for none)."""
     import hashlib
 
     import redsdf

@@ -17,7 +17,7 @@ import torch
 import trimesh
 
 from redsdf.errors import InputError
-from redsdf.geometry.bodies import Body, Reach
+from redsdf.geometry.bodies import Body, Reach, fingerprint_grid
 from redsdf.geometry.exact import ExactDistance
 from redsdf.geometry.kinematics import MOVABLE, Chain
 from redsdf.geometry.urdf import BodySpec, match_names, parse_urdf, resolve_urdf, spec_for
@@ -253,11 +253,11 @@ class ArticulatedBody(Reach):
         digest = hashlib.sha256(json.dumps([self.link_names, self.joint_names]).encode())
         for link in self.links:
             digest.update(link.fingerprint.encode())
-        digest.update(np.round(self.limits, 6).tobytes())
-        digest.update(np.round(self.base, 6).tobytes())
+        digest.update(fingerprint_grid(self.limits, 6).tobytes())
+        digest.update(fingerprint_grid(self.base, 6).tobytes())
         for name in sorted(self.chain.joints):  # where each joint sits and turns
             joint = self.chain.joints[name]
-            digest.update(np.round(np.concatenate([joint.origin.ravel(), joint.axis]), 6).tobytes())
+            digest.update(fingerprint_grid(np.concatenate([joint.origin.ravel(), joint.axis]), 6).tobytes())
         return digest.hexdigest()[:16]
 
     def describe(self) -> dict:

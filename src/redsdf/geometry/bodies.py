@@ -64,10 +64,11 @@ class Body:
 
     @property
     def fingerprint(self) -> str:
-        """Short sha256 of the geometry (vertices rounded to 0.1 mm, faces): tells bodies apart in checkpoints."""
+        """Short sha256 of the geometry (vertices to 0.1 mm, ``fingerprint_grid``; faces): tells bodies apart in
+        checkpoints."""
         digest = hashlib.sha256()
         for part in self.parts:
-            digest.update(np.round(np.asarray(part.vertices), 4).astype(np.float32).tobytes())
+            digest.update(fingerprint_grid(part.vertices, 4).astype(np.float32).tobytes())
             digest.update(np.asarray(part.faces, dtype=np.int64).tobytes())
         return digest.hexdigest()[:16]
 
@@ -80,6 +81,20 @@ class Body:
     def as_mesh(self) -> trimesh.Trimesh:
         """All parts concatenated into one mesh (overlaps kept), e.g. for export or rendering."""
         return trimesh.util.concatenate(list(self.parts))
+
+
+GRID_OFFSET = 0.1234567  # of a grid step: a decimal with two digits more than the grid is 0.003 steps from a boundary
+
+
+def fingerprint_grid(values, decimals: int) -> np.ndarray:
+    """``values`` rounded to ``decimals`` on a grid shifted by ``GRID_OFFSET`` of its step, for hashing.
+
+    Plain rounding puts a CAD mesh's coordinates (millimetres with two decimals, 0.05 mm = half of 0.1 mm) on the
+    rounding boundaries, where the last bits of a loader's or the kinematics' products, which differ between
+    kinds of CPU, decide the side (two TIAGo++ links flipped on an AMD EPYC against the machine the shipped
+    models were made on); on the shifted grid such values stay far from a boundary."""
+    step = 10.0 ** -decimals
+    return np.round(np.asarray(values, dtype=np.float64) + GRID_OFFSET * step, decimals)
 
 
 def bounding_ball(vertices: np.ndarray) -> tuple[np.ndarray, float]:

@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from redsdf.errors import InputError, MeshError
-from redsdf.geometry.bodies import Body, Reach
+from redsdf.geometry.bodies import Body, Reach, fingerprint_grid
 
 # SMPL's 23 body joints after the pelvis, in the order of its body_pose vector (SMPL paper, Fig. 2).
 SMPL_JOINTS = ("left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle", "right_ankle",
@@ -145,7 +145,7 @@ class SmplBody(Reach):
     @cached_property
     def fingerprint(self) -> str:
         digest = hashlib.sha256(json.dumps(self.spec.to_dict(), sort_keys=True).encode())
-        digest.update(np.round(self.vertices(self.default_q), 4).astype(np.float32).tobytes())
+        digest.update(fingerprint_grid(self.vertices(self.default_q), 4).astype(np.float32).tobytes())
         return digest.hexdigest()[:16]
 
     def describe(self) -> dict:
