@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from redsdf.errors import InputError
-from redsdf.experiments.runner import (CODES_FILE, LOCAL, check_setup, identity, machine, method_definitions,
-                                      run_episodes)
+from redsdf.experiments.runner import (CODES_FILE, LOCAL, CarryOver, check_setup, identity, machine,
+                                      method_definitions, run_episodes)
 from redsdf.experiments.store import SINGLE_FILE, EpisodeLog, method_file, read_episodes
 
 CALLS: list[tuple[str, int]] = []
@@ -283,3 +283,37 @@ def test_paired_script_splits_a_pair_at_the_colon_between_two_held_methods(tmp_p
     assert "| hands:0.15:3.0 | redsdf-task | 2 | 0 / 0 |" in done.stdout and "| 0.50 | 0.50 |" in done.stdout
     refused = paired_script("hands:0.2:3.0:redsdf-task")
     assert refused.returncode != 0 and "is not A:B of two methods the folders hold" in refused.stderr
+
+
+def test_a_reference_run_here_by_the_folders_code_stands_in_for_episodes_of_another_machine(tmp_path, capsys):
+    """The folder's episodes came from another CPU's arithmetic (``_played_otherwise`` standing in for it): the
+    same code replaying them here differs, so the replay is compared with the folder's code run here instead, and
+    a reference of other code, other settings or missing episodes is refused."""
+    from redsdf.cli import main
+
+    folder, reference = tmp_path / "folder", tmp_path / "reference"
+    run_episodes(_played_otherwise, _setup_of("old"), ["a", "b"], [0, 1, 2], folder, workers=1, progress=False)
+    with pytest.raises(InputError, match="plays 2 of 4"):
+        run_episodes(_played, _setup_of("new"), ["a", "b"], [0, 1, 2, 3], folder, workers=1, progress=False,
+                     carry_over=2)
+    run_episodes(_played, _setup_of("old"), ["a", "b"], [0, 1], reference, workers=1, progress=False)
+    CALLS.clear()
+    run_episodes(_played, _setup_of("new"), ["a", "b"], [0, 1, 2, 3], folder, workers=1, progress=False,
+                 carry_over=CarryOver(2, str(reference)))
+    assert sorted(CALLS) == sorted([("a", 0), ("a", 1), ("b", 0), ("b", 1), ("a", 3), ("b", 3)])
+    adopted = json.loads((folder / CODES_FILE).read_text())["new"]
+    assert adopted["replayed_alike"] == {"a": [0, 1], "b": [0, 1]}
+    assert adopted["against"] == {"reference": str(reference), "machine": machine()}
+
+    def refused(setup: str, seeds: list[int], match: str) -> None:
+        other = tmp_path / f"other-{len(list(tmp_path.iterdir()))}"
+        run_episodes(_played, setup, ["a", "b"], seeds, other, workers=1, progress=False)
+        with pytest.raises(InputError, match=match):
+            run_episodes(_played, _setup_of("newer"), ["a", "b"], [0, 1, 2, 3, 4], folder, workers=1,
+                         progress=False, carry_over=CarryOver(2, str(other)))
+
+    refused(_setup_of("elsewhere"), [0, 1], r"run by code elsewhere, not the folder's \(new, old\)")
+    refused(json.dumps({**json.loads(_setup_of("old")), "factor": 4}), [0, 1], r"other settings .*\(factor differ")
+    refused(_setup_of("old"), [0], "lacks episodes to compare with: a seed 1")
+    assert main(["wbc", "--episodes", "1", "--reference", str(reference), "--out", str(tmp_path / "cli")]) == 2
+    assert "give --carry-over N too" in capsys.readouterr().err

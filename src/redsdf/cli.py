@@ -395,7 +395,7 @@ def cmd_wbc(args) -> None:
                                                                 contact_depth=args.contact_depth),
                                        **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
-                           pictures=not args.no_pictures, carry_over=args.carry_over)
+                           pictures=not args.no_pictures, carry_over=_carry_over(args))
     print(table, end="")
     print(f"episodes, table and pictures in {args.out}")
 
@@ -420,7 +420,7 @@ def cmd_hri(args) -> None:
                                                             interpolate_person=args.interpolate_person),
                                  **({"methods": methods} if methods else {}))
     table = run_and_report(config, args.out, workers=args.workers, ray_address=args.ray, progress=not args.quiet,
-                           pictures=not args.no_pictures, carry_over=args.carry_over)
+                           pictures=not args.no_pictures, carry_over=_carry_over(args))
     print(table, end="")
     print(f"episodes, table and pictures in {args.out}")
 
@@ -437,7 +437,7 @@ def cmd_handover(args) -> None:
                                       tracker=tracker, keep_out=args.keep_out, human_model=args.human_model,
                                       threads=args.threads, clips=args.clips)
     summary = run_and_report(config, args.out, workers=args.workers, pictures=not args.no_pictures,
-                             progress=not args.quiet, carry_over=args.carry_over)
+                             progress=not args.quiet, carry_over=_carry_over(args))
     print(format_table(summary), end="")
     print(f"episodes, table, the first episode's trace and pictures in {args.out}")
 
@@ -504,6 +504,18 @@ def _add_carry_over_option(parser: argparse.ArgumentParser) -> None:
                         "code: first replay its N first seeds of every method under this code, and go on only if "
                         "every one plays alike (steps, contact, outcome, smoothness; not timings); the code is then "
                         "kept in the folder's codes.json (default 0: other code is refused)")
+    parser.add_argument("--reference", metavar="FOLDER", help="with --carry-over, compare the replay with FOLDER's "
+                        "episodes in place of the folder's: the same set-up run by the folder's code on this machine "
+                        "(its episodes replay alike only on the kind of CPU that ran them)")
+
+
+def _carry_over(args):
+    from redsdf.errors import InputError
+    from redsdf.experiments.runner import CarryOver
+
+    if args.reference and args.carry_over <= 0:
+        raise InputError("--reference compares a --carry-over replay: give --carry-over N too")
+    return CarryOver(args.carry_over, args.reference)
 
 
 def _add_height_option(parser: argparse.ArgumentParser) -> None:

@@ -29,9 +29,9 @@ from redsdf.envs.hri import HAND, JOINTS, LEFT_ARM, SharedWorkspaceConfig, Share
 from redsdf.experiments.methods import PERSON_LINKS, CommandShaping, PoIConfig, fallbacks, person_field, split_options
 from redsdf.experiments.methods import parse_method as parse_presets
 from redsdf.experiments.methods import TASK_PERLINK, resolved_methods
-from redsdf.experiments.runner import (LENIENT, LOCAL, check_exempt_pairs, collision_counts, collision_rows,
-                                      contact_kinds, contact_record, control_metrics, control_rows, exempt_pairs,
-                                      identity, lenient_mean, lenient_outcome, markdown_table, mean_ci,
+from redsdf.experiments.runner import (LENIENT, LOCAL, CarryOver, check_exempt_pairs, collision_counts,
+                                      collision_rows, contact_kinds, contact_record, control_metrics, control_rows,
+                                      exempt_pairs, identity, lenient_mean, lenient_outcome, markdown_table, mean_ci,
                                       plus_minus, run_episodes, run_on_depth, step_times)
 from redsdf.motion.clip import Clamped, Clip, clamp_to_limits, read_clip, read_clips
 
@@ -356,7 +356,8 @@ def prepare_clips(config: HriExperimentConfig, out: Path, workers: int, progress
 
 
 def run_experiment(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True, carry_over: int = 0) -> list[dict]:
+                   ray_address: str | None = None, progress: bool = True,
+                   carry_over: int | CarryOver = 0) -> list[dict]:
     """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds (``run_episodes``;
     ``carry_over``: seeds replayed before this code continues a folder of other code)."""
     out = Path(out)
@@ -460,7 +461,7 @@ SCENE_CAMERA = {"eye": (0.35, -2.1, 1.85), "look_at": (0.85, -0.15, 0.85), "fov"
 
 def run_and_report(config: HriExperimentConfig, out: str | os.PathLike, workers: int | None = None,
                    ray_address: str | None = None, progress: bool = True, pictures: bool = True,
-                   carry_over: int = 0) -> str:
+                   carry_over: int | CarryOver = 0) -> str:
     """The experiment and what it leaves in ``out``: the episodes (``experiments.store``) and their .csv,
     summary.json, table.md and, with ``pictures``, the targets reached per method, the person's 10 cm level set in
     the scene (paper Fig. 3b) and a strip of the first ReDSDF episode. Returns the table."""

@@ -7,7 +7,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Iterable
@@ -25,6 +25,17 @@ LOCAL = "local"  # a set-up's key for where this machine keeps what the episodes
 # get it, the folder's identity leaves it out, so that a folder kept in git grows from any checkout
 MOVING_TOWARDS = 0.05  # m/s: a robot point closing on what it touched faster than this moved into it; slower, or
 # moving away, it was at rest: ISO/TS 15066 asks that the robot be at rest or slow when a person touches it
+
+
+@dataclass(frozen=True)
+class CarryOver:
+    """How other code continues a folder (``adopt_code``): replay the first ``seeds`` seeds of every method it
+    holds under this code and compare them with the folder's episodes, or, where those ran on another kind of CPU,
+    with the same episodes run by the folder's code on this machine: the folder ``reference`` (a run of the same
+    set-up from a worktree of that code)."""
+
+    seeds: int = 0
+    reference: str | None = None
 
 
 def contact_record(what: str, contact, time_s: float) -> dict:
@@ -87,18 +98,18 @@ def contact_kinds(details: list[dict | None]) -> dict[str, int]:
 
 def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: str | os.PathLike,
                  workers: int | None = None, ray_address: str | None = None, progress: bool = True,
-                 definitions: dict[str, dict] | None = None, carry_over: int = 0) -> list[dict]:
+                 definitions: dict[str, dict] | None = None, carry_over: int | CarryOver = 0) -> list[dict]:
     """``episode(setup, method, seed, trace)`` for every method and seed not yet in folder ``out``
     (``experiments.store``).
 
     ``episode`` must be a module-level function, pure in its arguments (but for timings), returning a JSON-able
     record with "method" and "seed". Each finished episode is appended at once, so an interrupted run continues
     with the episodes it had not finished, repeating and losing none. A folder holding another set-up is refused;
-    one run by other code only with ``carry_over`` seeds (``adopt_code``). The first seed's episodes keep their
-    per-step trace (``trace=True``). ``definitions`` (method -> what it resolves to) are kept too, and a method
-    redefined since is refused. Each new record names the code that ran it ("code", the set-up's source hash) and
-    the machine's CPU ("machine", ``machine``).
-    Where the folder holds every episode asked for, other code reads them without replaying any (it runs none):
+    one run by other code only with ``carry_over`` (seeds, or a ``CarryOver``; ``adopt_code``). The first seed's
+    episodes keep their per-step trace (``trace=True``). ``definitions`` (method -> what it resolves to) are kept
+    too, and a method redefined since is refused. Each new record names the code that ran it ("code", the set-up's
+    source hash) and the machine's CPU ("machine", ``machine``). Where the folder holds every episode asked for,
+    other code reads them without replaying any (it runs none):
     any checkout writes a kept folder's table. Returns all records, in (seed, method) order.
     """
     from tqdm.auto import tqdm
@@ -108,13 +119,14 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     methods = list(methods)
+    carry_over = carry_over if isinstance(carry_over, CarryOver) else CarryOver(carry_over)
     wanted = [(m, s) for s in seeds for m in methods]
     reading_only = False  # other code, every episode held: they are read, and none of this code joins them
     try:
         check_setup(out, setup)
     except CodeChanged as changed:
         reading_only = not set(wanted) - set(read_episodes(out))
-        if not reading_only and carry_over <= 0:
+        if not reading_only and carry_over.seeds <= 0:
             raise InputError(f"{changed}; --carry-over N replays its first N seeds of every method under this code "
                              "and goes on if they play alike") from None
         if not reading_only:
@@ -190,25 +202,29 @@ def machine() -> str:
     return platform.processor() or platform.machine()
 
 
-def adopt_code(episode: Callable, setup: str, out: Path, seeds_per_method: int, workers: int | None = None,
+def adopt_code(episode: Callable, setup: str, out: Path, carry_over: int | CarryOver, workers: int | None = None,
                ray_address: str | None = None, progress: bool = True) -> None:
     """Let this code (``setup``'s source hash) continue a folder run by other code: replay the first
-    ``seeds_per_method`` seeds of every method the folder holds and compare what each episode did (not its
-    timings, ``episode_differences``). All alike, the code is kept in out/codes.json with the episodes it
-    replayed; otherwise InputError naming those that differ, and the folder is left as it was."""
+    ``carry_over.seeds`` seeds of every method the folder holds and compare what each episode did (not its
+    timings, ``episode_differences``) with the folder's records, or with those of ``carry_over.reference``
+    (``check_reference``). All alike, the code is kept in out/codes.json with the episodes it replayed; otherwise
+    InputError naming those that differ, and the folder is left as it was."""
     from tqdm.auto import tqdm
 
     from redsdf.atomic import write_text
     from redsdf.experiments.store import read_episodes
 
+    carry_over = carry_over if isinstance(carry_over, CarryOver) else CarryOver(carry_over)
     held = read_episodes(out)
     if not held:
         raise InputError(f"{out} holds no episodes to replay under this code; use a new --out")
     first = min(seed for _, seed in held)  # the seed whose episodes were traced
     replayed: dict[str, list[int]] = {}
     for method, seed in sorted(held, key=lambda k: (k[1], k[0])):
-        if len(replayed.setdefault(method, [])) < seeds_per_method:
+        if len(replayed.setdefault(method, [])) < carry_over.seeds:
             replayed[method].append(seed)
+    if carry_over.reference:
+        held = check_reference(out, Path(carry_over.reference), replayed)
     tasks = [(setup, m, s, s == first) for m, seeds in replayed.items() for s in seeds]
     differing = []
     bar = tqdm(total=len(tasks), desc="replaying", unit="episode", disable=not progress, file=sys.stderr,
@@ -224,11 +240,14 @@ def adopt_code(episode: Callable, setup: str, out: Path, seeds_per_method: int, 
         ran_on = sorted({held[(m, s)].get("machine", "a machine not recorded") for _, m, s, _ in tasks} - {machine()})
         elsewhere = (f"; the held episodes ran on {', '.join(ran_on)}, this is {machine()}: an episode replays alike "
                      f"only on the kind of CPU that ran it" if ran_on else "")
-        raise InputError(f"this code plays {len(differing)} of {len(tasks)} replayed episodes of {out} otherwise "
-                         f"({'; '.join(sorted(differing)[:3])}){elsewhere}; use a new --out")
+        compared = f"{out}" + (f" (against {carry_over.reference})" if carry_over.reference else "")
+        raise InputError(f"this code plays {len(differing)} of {len(tasks)} replayed episodes of {compared} "
+                         f"otherwise ({'; '.join(sorted(differing)[:3])}){elsewhere}; use a new --out")
     wanted = json.loads(setup)
+    against = {"against": {"reference": str(carry_over.reference), "machine": machine()}} if carry_over.reference \
+        else {}
     adopted = {**_adopted(out), _source_hash(wanted): {"version": wanted["identity"]["code"]["version"],
-                                                       "replayed_alike": replayed}}
+                                                       "replayed_alike": replayed, **against}}
     write_text(out / CODES_FILE, json.dumps(adopted, indent=1, sort_keys=True))
 
 
@@ -246,6 +265,41 @@ def episode_differences(a: dict, b: dict) -> list[str]:
         return x == y
 
     return [name for name in COMPARED if not same(a.get(name), b.get(name))]
+
+
+def check_reference(out: Path, reference: Path, replayed: dict[str, list[int]]) -> dict[tuple[str, int], dict]:
+    """The records of ``reference`` to compare a replay with in place of folder ``out``'s: InputError unless it was
+    run by ``out``'s code (or one it adopted) with ``out``'s settings, and holds every episode of ``replayed``.
+    Where each kept its clips and the hash of each model's files may differ (the models by name), as may
+    ``LOCAL``: a reference is run from a worktree of older code, whose files record those otherwise."""
+    from redsdf.experiments.store import read_episodes
+
+    if not (reference / "setup.json").exists():
+        raise InputError(f"the reference {reference} holds no set-up: run the folder's code there first")
+    held, theirs = (json.loads((folder / "setup.json").read_text()) for folder in (out, reference))
+    codes = {_source_hash(held), *_adopted(out)}
+    if _source_hash(theirs) not in codes:
+        raise InputError(f"the reference {reference} was run by code {_source_hash(theirs)}, not the folder's "
+                         f"({', '.join(sorted(c for c in codes if c))})")
+    mine, other = _settings(held), _settings(theirs)
+    if mine != other:
+        differ = sorted(k for k in mine.keys() | other.keys() if mine.get(k) != other.get(k))
+        raise InputError(f"the reference {reference} ran other settings than {out} ({', '.join(differ)} differ)")
+    records = read_episodes(reference)
+    missing = [f"{m} seed {s}" for m, seeds in replayed.items() for s in seeds if (m, s) not in records]
+    if missing:
+        raise InputError(f"the reference {reference} lacks episodes to compare with: {', '.join(missing[:3])}")
+    return records
+
+
+def _settings(setup: dict) -> dict:
+    """A set-up less what a reference of older code may record otherwise: the code, its models' file hashes (by
+    name only), where generated clips are kept (by their folder's name) and ``LOCAL``."""
+    kept = {k: v for k, v in setup.items() if k not in ("identity", LOCAL)}
+    kept["models"] = {role: m.get("name") for role, m in setup.get("identity", {}).get("models", {}).items()}
+    if isinstance(kept.get("clips"), dict) and "generated" in kept["clips"]:
+        kept["clips"] = {**kept["clips"], "generated": Path(kept["clips"]["generated"]).name}
+    return kept
 
 
 def _source_hash(setup: dict) -> str | None:

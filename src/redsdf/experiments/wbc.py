@@ -16,9 +16,9 @@ from redsdf.control.smoothness import Smoothness
 from redsdf.envs.wbc import HANDS, WholeBodyEnv, WholeBodyTaskConfig
 from redsdf.experiments.methods import (TABLE_METHODS, CommandShaping, PoIConfig, WholeBodyControllers, parse_method,
                                        resolved_methods)
-from redsdf.experiments.runner import (LENIENT, check_exempt_pairs, collision_counts, collision_rows,
-                                      contact_record, control_metrics, control_rows, exempt_pairs, identity,
-                                      lenient_mean, lenient_outcome, markdown_table, mean_ci, plus_minus,
+from redsdf.experiments.runner import (LENIENT, CarryOver, check_exempt_pairs, collision_counts,
+                                      collision_rows, contact_record, control_metrics, control_rows, exempt_pairs,
+                                      identity, lenient_mean, lenient_outcome, markdown_table, mean_ci, plus_minus,
                                       run_episodes, run_on_depth, step_times)
 
 
@@ -152,7 +152,8 @@ def run_episode(setup: str, method: str, seed: int, trace: bool = False, observe
 
 
 def run_experiment(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True, carry_over: int = 0) -> list[dict]:
+                   ray_address: str | None = None, progress: bool = True,
+                   carry_over: int | CarryOver = 0) -> list[dict]:
     """Run (or finish) the experiment in ``out``: every method on ``config.episodes`` seeds (``run_episodes``;
     ``carry_over``: seeds replayed before this code continues a folder of other code). Returns the records of all
     episodes, in (seed, method) order."""
@@ -220,7 +221,7 @@ def traced_episode(config: WholeBodyExperimentConfig, method: str, seed: int, fr
 
 def run_and_report(config: WholeBodyExperimentConfig, out: str | os.PathLike, workers: int | None = None,
                    ray_address: str | None = None, progress: bool = True, pictures: bool = True,
-                   carry_over: int = 0) -> str:
+                   carry_over: int | CarryOver = 0) -> str:
     """The experiment and everything it leaves in ``out``: the episodes (``experiments.store``) and their .csv,
     summary.json, table.md and, with ``pictures``, the distributions, the nearest distance over one episode per
     method and a strip of the first ReDSDF episode. Returns the table."""

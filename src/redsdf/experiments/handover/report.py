@@ -16,6 +16,7 @@ from redsdf.experiments.handover.episode import run_handover
 from redsdf.experiments.handover.scene import HandoverExperimentConfig, HandoverScene
 from redsdf.experiments.handover.tracker import TrackerConfig
 from redsdf.experiments.methods import PoIConfig
+from redsdf.experiments.runner import CarryOver
 from redsdf.motion.handover import HandoverMotionConfig
 from redsdf.perception.ik import KeypointFitConfig
 
@@ -62,7 +63,7 @@ def handover_episode(setup: str, method: str, seed: int, trace: bool) -> dict:
 
 
 def run_and_report(config: HandoverExperimentConfig, out: str | os.PathLike, workers: int | None = None,
-                   pictures: bool = True, progress: bool = True, carry_over: int = 0) -> dict:
+                   pictures: bool = True, progress: bool = True, carry_over: int | CarryOver = 0) -> dict:
     """The episodes and what they leave in ``out``: the episodes (resumable, ``experiments.store``; ``carry_over``
     as ``run_episodes``) and their .csv, summary.json, table.md,
     the first episode's trace.csv and, with ``pictures``, its approach strip, distances over time and the
