@@ -121,11 +121,12 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     methods = list(methods)
     carry_over = carry_over if isinstance(carry_over, CarryOver) else CarryOver(carry_over)
     wanted = [(m, s) for s in seeds for m in methods]
+    done = read_episodes(out)  # of either layout: the same records after ``split_single_file`` below
     reading_only = False  # other code, every episode held: they are read, and none of this code joins them
     try:
         check_setup(out, setup)
     except CodeChanged as changed:
-        reading_only = not set(wanted) - set(read_episodes(out))
+        reading_only = not set(wanted) - set(done)
         if not reading_only and carry_over.seeds <= 0:
             raise InputError(f"{changed}; --carry-over N replays its first N seeds of every method under this code "
                              "and goes on if they play alike") from None
@@ -134,9 +135,8 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     if definitions:
         method_definitions(out, definitions)
     if reading_only:
-        return _held_in_order(read_episodes(out), wanted, methods)
+        return _held_in_order(done, wanted, methods)
     split_single_file(out)
-    done = read_episodes(out)
     pending = [(setup, m, s, s == seeds[0]) for m, s in wanted if (m, s) not in done]
     code, here = _source_hash(json.loads(setup)), machine()
     bar = tqdm(total=len(wanted), initial=len(wanted) - len(pending), desc="episodes", unit="episode",
