@@ -26,7 +26,9 @@ demo: $(STAMP)
 # The suite runs in four pytest processes of about 100 tests each, two at a time (one per core; each one's output
 # printed whole when it ends): in one process, a native crash (segmentation fault) came after about 320 tests, in
 # whichever test ran then (twice in the whole-body tests, once in the scaling tests), while every file passes in a
-# shorter run; its cause is not yet found.
+# shorter run; its cause is not yet found. Until session 25 every environment a test or a cache let go kept its
+# pybullet simulation connected (11 after tests/test_hri.py, test_wbc.py and test_contacts.py in one process; 5,
+# those the caches hold, since BulletRobot disconnects when collected); whether that was the cause is not known.
 TEST_FILES := $(sort $(wildcard tests/test_*.py))
 # FIRST-LAST: the test files of each process, by position in TEST_FILES
 TEST_PARTS := 1-9 10-18 19-27 28-999

@@ -136,3 +136,30 @@ def test_convex_pieces_are_cut_once_per_part(two_link_urdf, tmp_path):
     for link, pieces, read in zip(links, first, again):
         assert surface_excess(link.parts, pieces).max() < 0.001
         assert [p.vertices.shape for p in read] == [p.vertices.shape for p in pieces]
+
+
+def _connected() -> int:
+    import pybullet
+
+    return sum(pybullet.isConnected(client) for client in range(1024))  # pybullet's most clients
+
+
+def test_a_simulation_goes_with_its_robot():
+    """An environment a cache lets go, or a robot whose set-up fails, must not leave its simulation connected:
+    each one holds the convex pieces of the robot, and a test process builds dozens."""
+    import gc
+
+    from redsdf.envs.bullet import BulletRobot
+    from redsdf.errors import InputError
+
+    before = _connected()
+    env = WholeBodyEnv(WholeBodyTaskConfig(drive="velocity"))
+    assert _connected() == before + 1
+    body = env.body
+    del env
+    gc.collect()
+    assert _connected() == before
+    with pytest.raises(InputError, match="not_a_joint"):
+        BulletRobot(body, ("not_a_joint",))
+    gc.collect()
+    assert _connected() == before

@@ -8,6 +8,7 @@ and drawing. pybullet holds at most 128 links, and TIAGo++ has 129 with its fing
 from __future__ import annotations
 
 import hashlib
+import weakref
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -259,6 +260,9 @@ class BulletRobot:
 
         self.p = pybullet
         self.client = pybullet.connect(pybullet.DIRECT)
+        # Its simulation goes when the robot does (an environment a cache let go, a failed set-up), not only on
+        # close(): each holds the robot's convex pieces and the person's.
+        self._disconnect = weakref.finalize(self, _disconnect, pybullet, self.client)
         self.dt, self.substeps = dt, substeps
         pybullet.setTimeStep(dt / substeps, physicsClientId=self.client)
         pybullet.setGravity(0, 0, -9.81, physicsClientId=self.client)
@@ -500,8 +504,7 @@ class BulletRobot:
         return rgb, to_pixels @ clip
 
     def close(self) -> None:
-        if self.client is not None and self.p.isConnected(self.client):
-            self.p.disconnect(self.client)
+        self._disconnect()
         self.client = None
 
     def __enter__(self) -> "BulletRobot":
@@ -509,6 +512,11 @@ class BulletRobot:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _disconnect(pybullet, client: int) -> None:
+    if pybullet.isConnected(client):
+        pybullet.disconnect(client)
 
 
 class PosedBody:
