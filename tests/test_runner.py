@@ -141,6 +141,22 @@ def test_other_code_reads_a_folder_holding_every_episode_asked_for_and_runs_none
     assert CALLS == []
 
 
+def test_a_carry_over_asked_for_replays_a_folder_holding_every_episode_and_keeps_the_code(tmp_path):
+    """The check that a checkout's code plays a kept folder's episodes, with nothing left to run: the replay, its
+    code kept in codes.json if alike (no episode added), refused if not."""
+    run_episodes(_played, _setup_of("old"), ["a", "b"], [0, 1, 2], tmp_path, workers=1, progress=False)
+    with pytest.raises(InputError, match="plays"):
+        run_episodes(_played_otherwise, _setup_of("otherwise"), ["a", "b"], [0, 1, 2], tmp_path, workers=1,
+                     progress=False, carry_over=2)
+    assert not (tmp_path / CODES_FILE).exists()
+    CALLS.clear()
+    records = run_episodes(_played, _setup_of("new"), ["a", "b"], [0, 1, 2], tmp_path, workers=1, progress=False,
+                           carry_over=2)
+    assert sorted(CALLS) == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
+    assert json.loads((tmp_path / CODES_FILE).read_text())["new"]["replayed_alike"] == {"a": [0, 1], "b": [0, 1]}
+    assert len(records) == 6 and {r["code"] for r in records} == {"old"} and len(read_episodes(tmp_path)) == 6
+
+
 def test_another_setup_is_refused_naming_what_differs(tmp_path):
     check_setup(tmp_path, json.dumps({"task": {"drive": "position"}, "threads": 1}))
     check_setup(tmp_path, json.dumps({"threads": 1, "task": {"drive": "position"}}))  # the same, reordered

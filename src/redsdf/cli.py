@@ -503,7 +503,8 @@ def _add_carry_over_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--carry-over", type=int, default=0, metavar="N", help="continue a folder run by other "
                         "code: first replay its N first seeds of every method under this code, and go on only if "
                         "every one plays alike (steps, contact, outcome, smoothness; not timings); the code is then "
-                        "kept in the folder's codes.json (default 0: other code is refused)")
+                        "kept in the folder's codes.json, also where the folder holds every episode asked for "
+                        "(default 0: other code is refused, or only reads a full folder)")
     parser.add_argument("--reference", metavar="FOLDER", help="with --carry-over, compare the replay with FOLDER's "
                         "episodes in place of the folder's: the same set-up run by the folder's code on this machine "
                         "(its episodes replay alike only on the kind of CPU that ran them)")

@@ -109,8 +109,9 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     episodes keep their per-step trace (``trace=True``). ``definitions`` (method -> what it resolves to) are kept
     too, and a method redefined since is refused. Each new record names the code that ran it ("code", the set-up's
     source hash) and the machine's CPU ("machine", ``machine``). Where the folder holds every episode asked for,
-    other code reads them without replaying any (it runs none):
-    any checkout writes a kept folder's table. Returns all records, in (seed, method) order.
+    other code reads them without replaying any (it runs none): any checkout writes a kept folder's table; with
+    ``carry_over`` it replays them first, so that the checkout's code is shown to play the folder's episodes.
+    Returns all records, in (seed, method) order.
     """
     from tqdm.auto import tqdm
 
@@ -126,12 +127,13 @@ def run_episodes(episode: Callable, setup: str, methods, seeds: list[int], out: 
     try:
         check_setup(out, setup)
     except CodeChanged as changed:
-        reading_only = not set(wanted) - set(done)
-        if not reading_only and carry_over.seeds <= 0:
+        if carry_over.seeds > 0:  # asked for, even with nothing to run: this code then stands for the folder's
+            adopt_code(episode, setup, out, carry_over, workers, ray_address, progress)
+        elif set(wanted) - set(done):
             raise InputError(f"{changed}; --carry-over N replays its first N seeds of every method under this code "
                              "and goes on if they play alike") from None
-        if not reading_only:
-            adopt_code(episode, setup, out, carry_over, workers, ray_address, progress)
+        else:
+            reading_only = True
     if definitions:
         method_definitions(out, definitions)
     if reading_only:
