@@ -1,0 +1,86 @@
+"""Table I as the README gives it: one row per method, the paper's columns, from kept experiment folders.
+
+    python benchmarks/table_one.py results/whole-body --episodes 500 [--methods none perlink-task ...]
+    python benchmarks/table_one.py results/shared-workspace results/shared-workspace-parts --episodes 200
+
+Whole body (paper IV-B) or shared workspace (IV-C), told by the records. Every number comes from the experiment's
+own ``summarise`` (the full tables in docs/ are its ``format_table``), over the first N seeds of each folder if
+``--episodes N`` is given: success or targets reached, contacts at any depth (and by the 1 mm rule), smoothness
+over the episodes without a contact (mean ± half-width of its 95 % interval), and the median control step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from redsdf.experiments import hri, wbc
+from redsdf.experiments.runner import plus_minus
+from redsdf.experiments.store import read_episodes
+
+
+def _records(folder: Path, episodes: int | None, methods: list[str] | None) -> list[dict]:
+    """The folder's records of ``methods`` (all if None) in that order (else its methods.json's), of its first
+    ``episodes`` seeds if given."""
+    held = read_episodes(folder)
+    first = min(seed for _, seed in held)
+    order = methods or list(json.loads((folder / "methods.json").read_text()))
+    kept = [r for r in held.values() if (episodes is None or r["seed"] < first + episodes)
+            and (methods is None or r["method"] in methods)]
+    return sorted(kept, key=lambda r: (order.index(r["method"]) if r["method"] in order else len(order), r["seed"]))
+
+
+def _contacts(s: dict) -> str:
+    return f"{s['collisions']} / {s['episodes']} ({'-' if s['collisions_deep'] is None else s['collisions_deep']})"
+
+
+def whole_body_rows(summary: dict[str, dict]) -> list[str]:
+    lines = ["| method | episodes | success | contacts, any depth (1 mm rule) | final error (cm) | reach time (s) | "
+             "smoothness | control step (ms, median) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for method, s in summary.items():
+        lines.append(f"| {method} | {s['episodes']} | {100 * s['success_rate']:.1f} % | {_contacts(s)} | "
+                     f"{plus_minus(s['final_error_cm'])} | {plus_minus(s['reach_time_s'])} | "
+                     f"{plus_minus(s['smoothness'])} | {s['step_ms']:.2f} |")
+    return lines
+
+
+def shared_workspace_rows(summary: dict[str, dict]) -> list[str]:
+    lines = ["| method | episodes | targets (of 9) | all 9 | contacts, any depth (1 mm rule) | with the person | "
+             "smoothness | control step (ms, median) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for method, s in summary.items():
+        lines.append(f"| {method} | {s['episodes']} | {plus_minus(s['targets'])} | {100 * s['all_targets']:.1f} % | "
+                     f"{_contacts(s)} | {s['collisions_with']['human']} | {plus_minus(s['smoothness'])} | "
+                     f"{s['step_ms']:.2f} |")
+    return lines
+
+
+def table_one(folders: list[Path], episodes: int | None = None, methods: list[str] | None = None) -> str:
+    """The markdown table of ``folders``' methods (one kind of experiment; ``methods`` only, in that order, if
+    given), as the module docstring says."""
+    records = [r for folder in folders for r in _records(folder, episodes, methods)]
+    if methods:
+        records.sort(key=lambda r: methods.index(r["method"]))  # stable: seeds stay in order
+        missing = [m for m in methods if all(r["method"] != m for r in records)]
+        if missing:
+            raise SystemExit(f"no episodes of {', '.join(missing)} in {', '.join(map(str, folders))}")
+    if not records:
+        raise SystemExit(f"no episodes in {', '.join(map(str, folders))}")
+    shared = "targets_reached" in records[0]
+    if any(("targets_reached" in r) != shared for r in records):
+        raise SystemExit("give folders of one experiment: whole body or shared workspace")
+    summary = (hri if shared else wbc).summarise(records)
+    return "\n".join((shared_workspace_rows if shared else whole_body_rows)(summary)) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--episodes", type=int, help="only the first N seeds of each folder (a table's)")
+    parser.add_argument("--methods", nargs="+", help="these methods only, in this order (default: all)")
+    args = parser.parse_args()
+    print(table_one(args.folders, args.episodes, args.methods))
+
+
+if __name__ == "__main__":
+    main()
