@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Callable
 
 from redsdf.experiments import hri, wbc
 from redsdf.experiments.runner import plus_minus
@@ -35,24 +36,24 @@ def _contacts(s: dict) -> str:
     return f"{s['collisions']} / {s['episodes']} ({'-' if s['collisions_deep'] is None else s['collisions_deep']})"
 
 
-def whole_body_rows(summary: dict[str, dict]) -> list[str]:
-    lines = ["| method | episodes | success | contacts, any depth (1 mm rule) | final error (cm) | reach time (s) | "
-             "smoothness | control step (ms, median) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for method, s in summary.items():
-        lines.append(f"| {method} | {s['episodes']} | {100 * s['success_rate']:.1f} % | {_contacts(s)} | "
-                     f"{plus_minus(s['final_error_cm'])} | {plus_minus(s['reach_time_s'])} | "
-                     f"{plus_minus(s['smoothness'])} | {s['step_ms']:.2f} |")
-    return lines
+WHOLE_BODY = [("success", lambda s: f"{100 * s['success_rate']:.1f} %"),
+              ("contacts, any depth (1 mm rule)", lambda s: _contacts(s)),
+              ("final error (cm)", lambda s: plus_minus(s["final_error_cm"])),
+              ("reach time (s)", lambda s: plus_minus(s["reach_time_s"]))]
+SHARED_WORKSPACE = [("targets (of 9)", lambda s: plus_minus(s["targets"])),
+                    ("all 9", lambda s: f"{100 * s['all_targets']:.1f} %"),
+                    ("contacts, any depth (1 mm rule)", lambda s: _contacts(s)),
+                    ("with the person", lambda s: str(s["collisions_with"]["human"]))]
+BOTH = [("smoothness", lambda s: plus_minus(s["smoothness"])),
+        ("control step (ms, median)", lambda s: f"{s['step_ms']:.2f}")]
 
 
-def shared_workspace_rows(summary: dict[str, dict]) -> list[str]:
-    lines = ["| method | episodes | targets (of 9) | all 9 | contacts, any depth (1 mm rule) | with the person | "
-             "smoothness | control step (ms, median) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for method, s in summary.items():
-        lines.append(f"| {method} | {s['episodes']} | {plus_minus(s['targets'])} | {100 * s['all_targets']:.1f} % | "
-                     f"{_contacts(s)} | {s['collisions_with']['human']} | {plus_minus(s['smoothness'])} | "
-                     f"{s['step_ms']:.2f} |")
-    return lines
+def method_rows(summary: dict[str, dict], columns: list[tuple[str, Callable]]) -> list[str]:
+    """Methods as rows (the transpose of the docs' tables): the episodes, then one column per (name, cell)."""
+    lines = ["| method | episodes | " + " | ".join(name for name, _ in columns) + " |",
+             "|---|" + "---:|" * (len(columns) + 1)]
+    return lines + [f"| {method} | {s['episodes']} | " + " | ".join(cell(s) for _, cell in columns) + " |"
+                    for method, s in summary.items()]
 
 
 def table_one(folders: list[Path], episodes: int | None = None, methods: list[str] | None = None) -> str:
@@ -70,7 +71,7 @@ def table_one(folders: list[Path], episodes: int | None = None, methods: list[st
     if any(("targets_reached" in r) != shared for r in records):
         raise SystemExit("give folders of one experiment: whole body or shared workspace")
     summary = (hri if shared else wbc).summarise(records)
-    return "\n".join((shared_workspace_rows if shared else whole_body_rows)(summary)) + "\n"
+    return "\n".join(method_rows(summary, (SHARED_WORKSPACE if shared else WHOLE_BODY) + BOTH)) + "\n"
 
 
 def main() -> None:
