@@ -239,6 +239,7 @@ def test_metrics_on_hand_computed_episodes():
     assert metrics["step_ms"] == 5.0 and metrics["step_ms_p95"] == 10.0, "medians over the episodes"
     assert metrics["step_ms_mean"][0] == 5.0
     assert plus_minus(control_metrics(records[2:4])["smoothness"]) == "-", "no collision-free episode: no number"
+    assert plus_minus(mean_ci([2.5])) == "2.50", "one episode: its value, no interval"
 
 
 def test_a_paired_comparison_judges_both_methods_on_the_same_seeds():

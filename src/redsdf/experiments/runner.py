@@ -431,11 +431,12 @@ def episodes_of(name: str, held: list[dict[tuple[str, int], dict]]) -> dict[int,
 
 
 def mean_ci(values) -> tuple[float, float]:
-    """Mean and half-width of its 95 % confidence interval (normal approximation); nan for no values."""
+    """Mean and half-width of its 95 % confidence interval (normal approximation); nan for no values, and a nan
+    half-width for one (one sample bounds nothing)."""
     values = np.asarray(values, dtype=float)
     if len(values) == 0:
         return float("nan"), float("nan")
-    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
+    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else float("nan")
     return float(values.mean()), float(half)
 
 
@@ -501,9 +502,12 @@ def control_metrics(records: list[dict]) -> dict:
 
 
 def plus_minus(value: tuple[float, float], digits: int = 2) -> str:
-    """A (mean, half-width) pair as "mean ± half-width"; "-" for no values (``mean_ci``'s nan)."""
+    """A (mean, half-width) pair as "mean ± half-width"; "-" for no values, the mean alone for one (``mean_ci``'s
+    nans)."""
     if np.isnan(value[0]):
         return "-"
+    if np.isnan(value[1]):
+        return f"{value[0]:.{digits}f}"
     return f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
 
 
