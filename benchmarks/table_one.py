@@ -2,6 +2,7 @@
 
     python benchmarks/table_one.py results/whole-body --episodes 500 [--methods none perlink-task ...]
     python benchmarks/table_one.py results/shared-workspace results/shared-workspace-parts --episodes 200
+    python benchmarks/table_one.py results/whole-body --episodes 500 --columns    # the docs' full table
 
 Whole body (paper IV-B) or shared workspace (IV-C), told by the records. Every number comes from the experiment's
 own ``summarise`` (the full tables in docs/ are its ``format_table``), over the first N seeds of each folder if
@@ -56,9 +57,11 @@ def method_rows(summary: dict[str, dict], columns: list[tuple[str, Callable]]) -
                     for method, s in summary.items()]
 
 
-def table_one(folders: list[Path], episodes: int | None = None, methods: list[str] | None = None) -> str:
+def table_one(folders: list[Path], episodes: int | None = None, methods: list[str] | None = None,
+              columns: bool = False) -> str:
     """The markdown table of ``folders``' methods (one kind of experiment; ``methods`` only, in that order, if
-    given), as the module docstring says."""
+    given), as the module docstring says; with ``columns`` the experiment's own table (``format_table``: methods as
+    columns, every row), as the run writes it to its table.md."""
     records = [r for folder in folders for r in _records(folder, episodes, methods)]
     if methods:
         records.sort(key=lambda r: methods.index(r["method"]))  # stable: seeds stay in order
@@ -70,7 +73,11 @@ def table_one(folders: list[Path], episodes: int | None = None, methods: list[st
     shared = "targets_reached" in records[0]
     if any(("targets_reached" in r) != shared for r in records):
         raise SystemExit("give folders of one experiment: whole body or shared workspace")
-    summary = (hri if shared else wbc).summarise(records)
+    experiment = hri if shared else wbc
+    summary = experiment.summarise(records)
+    if columns:
+        threads = json.loads((folders[0] / "setup.json").read_text())["threads"]
+        return experiment.format_table(summary, threads)
     return "\n".join(method_rows(summary, (SHARED_WORKSPACE if shared else WHOLE_BODY) + BOTH)) + "\n"
 
 
@@ -79,8 +86,9 @@ def main() -> None:
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--episodes", type=int, help="only the first N seeds of each folder (a table's)")
     parser.add_argument("--methods", nargs="+", help="these methods only, in this order (default: all)")
+    parser.add_argument("--columns", action="store_true", help="the experiment's full table, methods as columns")
     args = parser.parse_args()
-    print(table_one(args.folders, args.episodes, args.methods))
+    print(table_one(args.folders, args.episodes, args.methods, args.columns))
 
 
 if __name__ == "__main__":

@@ -395,3 +395,16 @@ def test_the_kept_result_folders_read_and_stay_small():
         assert read_episodes(folder), folder
     for path in (ROOT / "results").rglob("*"):
         assert not path.is_file() or path.stat().st_size < 5_000_000, path
+
+
+def test_every_generated_table_is_what_its_command_prints():
+    """The tables of the pages marked as a command's (``benchmarks/refresh_tables.py``: Table I and the full
+    tables of the kept folders) are what that command prints from results/ with this checkout's code: a change to
+    how a table is summed, or to the kept episodes, fails here until the tables are rewritten."""
+    import runpy
+
+    refresh = runpy.run_path(str(ROOT / "benchmarks" / "refresh_tables.py"))
+    assert sum(len(refresh["generated_tables"](page)) for page in refresh["pages"]()) >= 3
+    stale = refresh["refresh"](check=True)
+    assert not stale, "tables their command no longer prints (python benchmarks/refresh_tables.py):\n" + \
+        "\n".join(stale)
