@@ -196,7 +196,7 @@ def test_scripted_episodes_reach_collide_and_avoid(scripted_setup):
     assert rows["Episodes"] == ["2", "1", "1"]
     assert rows["# collisions (any depth)"] == ["1/2 (1 human)", "1/1 (1 human)", "0/1"]
     # none: targets 1 and 0, mean 0.5 +- 1.96 s / sqrt(2) with s = sqrt(0.5): 0.98
-    assert rows["# targets (of 9)"] == ["0.50 ± 0.98", "0.00 ± 0.00", "0.00 ± 0.00"]
+    assert rows["# targets (of 9)"] == ["0.50 ± 0.98", "0.00", "0.00"], "one episode: its value, no interval"
     assert rows["All 9 reached"] == ["50.0 %", "0.0 %", "0.0 %"]
 
 
@@ -288,8 +288,8 @@ def test_hri_command_end_to_end(tmp_path, capsys, scripted_clips, human_joints):
     assert rows["Episodes"] == ["2", "2"] and rows["# collisions (any depth)"] == ["1/2 (1 human)", "1/2 (1 human)"]
     assert rows["# targets (of 9)"] == ["0.00 ± 0.00", "0.00 ± 0.00"] and rows["All 9 reached"] == ["0.0 %", "0.0 %"]
     for k, method in enumerate(("none", "redsdf-task")):
-        # smoothness over the collision-free episode alone (seed 0): its value, an interval of 0 for one episode
-        assert rows["Smoothness"][k] == f"{by_key[(method, 0)]['smoothness']:.2f} ± 0.00"
+        # smoothness over the collision-free episode alone (seed 0): its value, and no interval of one episode
+        assert rows["Smoothness"][k] == f"{by_key[(method, 0)]['smoothness']:.2f}"
     summary = json.loads((out / "summary.json").read_text())["summary"]
     assert summary["none"]["collisions_with"] == {"human": 1, "table": 0, "self": 0}
     csv_rows = (out / "episodes.csv").read_text().splitlines()
