@@ -70,6 +70,10 @@ def table_one(folders: list[Path], episodes: int | None = None, methods: list[st
             raise SystemExit(f"no episodes of {', '.join(missing)} in {', '.join(map(str, folders))}")
     if not records:
         raise SystemExit(f"no episodes in {', '.join(map(str, folders))}")
+    counts = {m: sum(r["method"] == m for r in records) for m in dict.fromkeys(r["method"] for r in records)}
+    short = [f"{m} ({n})" for m, n in counts.items() if episodes is not None and n < episodes]
+    if short:  # a table of fewer seeds than it says would pass unseen
+        raise SystemExit(f"fewer than {episodes} episodes of {', '.join(short)} in {', '.join(map(str, folders))}")
     shared = "targets_reached" in records[0]
     if any(("targets_reached" in r) != shared for r in records):
         raise SystemExit("give folders of one experiment: whole body or shared workspace")
