@@ -23,14 +23,11 @@ from redsdf.experiments.store import read_episodes
 
 
 def _records(folder: Path, episodes: int | None, methods: list[str] | None) -> list[dict]:
-    """The folder's records of ``methods`` (all if None) in that order (else its methods.json's), of its first
-    ``episodes`` seeds if given."""
+    """The folder's records of ``methods`` (all if None), of its first ``episodes`` seeds if given."""
     held = read_episodes(folder)
     first = min(seed for _, seed in held)
-    order = methods or list(json.loads((folder / "methods.json").read_text()))
-    kept = [r for r in held.values() if (episodes is None or r["seed"] < first + episodes)
+    return [r for r in held.values() if (episodes is None or r["seed"] < first + episodes)
             and (methods is None or r["method"] in methods)]
-    return sorted(kept, key=lambda r: (order.index(r["method"]) if r["method"] in order else len(order), r["seed"]))
 
 
 def _contacts(s: dict) -> str:
@@ -63,8 +60,9 @@ def table_one(folders: list[Path], episodes: int | None = None, methods: list[st
     given), as the module docstring says; with ``columns`` the experiment's own table (``format_table``: methods as
     columns, every row), as the run writes it to its table.md."""
     records = [r for folder in folders for r in _records(folder, episodes, methods)]
+    order = methods or [m for folder in folders for m in json.loads((folder / "methods.json").read_text())]
+    records.sort(key=lambda r: (order.index(r["method"]), r["seed"]))
     if methods:
-        records.sort(key=lambda r: methods.index(r["method"]))  # stable: seeds stay in order
         missing = [m for m in methods if all(r["method"] != m for r in records)]
         if missing:
             raise SystemExit(f"no episodes of {', '.join(missing)} in {', '.join(map(str, folders))}")
